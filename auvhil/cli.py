@@ -2,7 +2,8 @@
 
 Subcommands are a table name -> module, imported lazily (python-can's interface table does
 the same), so a slow or missing optional dependency only costs the subcommand that uses it.
-Each module provides `HELP` (one line), `add_arguments(parser)` and `run(args) -> int`.
+Each module provides `HELP` (one line), `add_arguments(parser)` and `run(args) -> int`, and
+keeps its heavy imports inside `run` so that `auvhil --help` stays fast.
 """
 
 from __future__ import annotations
@@ -12,12 +13,6 @@ import importlib
 import sys
 
 SUBCOMMANDS: dict[str, str] = {
-    "fly": "auvhil.cmd_fly",
-    "plan": "auvhil.cmd_plan",
-    "sim": "auvhil.cmd_sim",
-    "run": "auvhil.cmd_run",
-    "protocol": "auvhil.cmd_protocol",
-    "scenario": "auvhil.cmd_scenario",
 }
 
 
