@@ -1,0 +1,124 @@
+"""Typed, validated configuration sections for scenario files.
+
+Each part of the stack declares its settings once, as a frozen dataclass whose fields carry
+their default, unit and valid range (`setting(...)`). `from_mapping` turns a TOML table into
+that dataclass and rejects anything it cannot use with a `ConfigError` that names the file,
+the key and the bad value. Defaults therefore live in exactly one place: the dataclass.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A scenario or parameter file that cannot be used; the message says where and why."""
+
+
+def setting(default: Any, doc: str, *, min: float | None = None, max: float | None = None,
+            key: str | None = None, choices: tuple | None = None, length: int | None = None,
+            exclusive_min: bool = False) -> Any:
+    """A dataclass field with its documentation and its valid range."""
+    meta = {"doc": doc, "min": min, "max": max, "key": key, "choices": choices,
+            "length": length, "exclusive_min": exclusive_min}
+    if isinstance(default, (list, dict)):
+        return dataclasses.field(default_factory=lambda: default, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def toml_key(f: dataclasses.Field) -> str:
+    return f.metadata.get("key") or f.name
+
+
+def from_mapping(cls: type[T], table: Mapping[str, Any] | None, where: str) -> T:
+    """Build `cls` from a TOML table; unknown keys and bad values raise ConfigError."""
+    table = {} if table is None else table
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{where}: expected a table, got {table!r}")
+    fields = {toml_key(f): f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; valid keys: {', '.join(sorted(fields))}")
+    hints = typing.get_type_hints(cls)
+    values = {}
+    for key, f in fields.items():
+        if key in table:
+            values[f.name] = _convert(table[key], hints[f.name], f, f"{where} {key}")
+    try:
+        return cls(**values)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+
+
+def _convert(value: Any, hint: Any, f: dataclasses.Field, where: str) -> Any:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None:
+            return None
+        hint, origin = args[0], typing.get_origin(args[0])
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} = {value!r}: expected true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} = {value!r}: expected an integer")
+        _check_range(value, f, where)
+        return value
+    if hint is float:
+        return _number(value, f, where)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} = {value!r}: expected a string")
+        choices = f.metadata.get("choices")
+        if choices and value not in choices:
+            raise ConfigError(f"{where} = {value!r}: expected one of {', '.join(map(str, choices))}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} = {value!r}: expected a list")
+        length = f.metadata.get("length")
+        if length is not None and len(value) != length:
+            raise ConfigError(f"{where} = {value!r}: expected {length} numbers, got {len(value)}")
+        return tuple(_number(v, f, where) for v in value)
+    raise ConfigError(f"{where}: unsupported setting type {hint}")
+
+
+def _number(value: Any, f: dataclasses.Field, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where} = {value!r}: expected a number")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(f"{where} = {value!r}: expected a finite number")
+    _check_range(value, f, where)
+    return value
+
+
+def _check_range(value: float, f: dataclasses.Field, where: str) -> None:
+    lo, hi = f.metadata.get("min"), f.metadata.get("max")
+    if lo is not None:
+        if f.metadata.get("exclusive_min") and not value > lo:
+            raise ConfigError(f"{where} = {value!r}: must be > {lo}")
+        if value < lo:
+            raise ConfigError(f"{where} = {value!r}: must be >= {lo}")
+    if hi is not None and value > hi:
+        raise ConfigError(f"{where} = {value!r}: must be <= {hi}")
+
+
+def describe(cls: type) -> list[tuple[str, Any, str]]:
+    """(key, default, doc) for every setting: for documentation and `--help` texts."""
+    out = []
+    for f in dataclasses.fields(cls):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        out.append((toml_key(f), default, f.metadata.get("doc", "")))
+    return out

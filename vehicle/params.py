@@ -1,0 +1,144 @@
+"""Vehicle parameter sets: rigid body, hydrodynamics (paper Table 1) and thruster layout.
+
+A parameter file is a TOML document (scenarios/vehicles/*.toml). The plant and the controller
+each load their own, so a scenario can fly a plant that differs from the controller's model.
+Hydrodynamic derivatives are stored as the positive magnitudes that enter M_A and D
+(Table 1 lists them as negative derivatives: X_udot = -5.5 kg -> added_mass[0] = 5.5).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from vehicle.config import ConfigError, from_mapping, setting
+
+GRAVITY_MPS2 = 9.81
+Vec3 = tuple[float, float, float]
+Vec6 = tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class ThrusterSpec:
+    name: str = setting("T", "Label, e.g. T1")
+    position_m: Vec3 = setting((0.0, 0.0, 0.0), "Body-frame position (x fwd, y stbd, z down)", length=3)
+    direction: Vec3 = setting((1.0, 0.0, 0.0), "Body-frame unit vector of positive thrust", length=3)
+
+    def __post_init__(self) -> None:
+        n = float(np.linalg.norm(self.direction))
+        if abs(n - 1.0) > 1e-3:
+            raise ConfigError(f"thruster {self.name}: direction {self.direction} is not a unit vector (|d| = {n:.4f})")
+
+
+@dataclass(frozen=True)
+class RigidBody:
+    mass_kg: float = setting(11.5, "Mass m (Table 1)", min=0.0, exclusive_min=True)
+    inertia_kgm2: Vec3 = setting((0.16, 0.16, 0.16), "I_x, I_y, I_z about the CO (Table 1)", length=3, min=0.0)
+    weight_n: float | None = setting(None, "W; default m g", min=0.0)
+    buoyancy_n: float = setting(114.8, "B (not in Table 1; see docs/MODEL.md)", min=0.0)
+    cg_m: Vec3 = setting((0.0, 0.0, 0.02), "r_g: centre of gravity in the body frame", length=3)
+    cb_m: Vec3 = setting((0.0, 0.0, 0.0), "r_b: centre of buoyancy in the body frame", length=3)
+
+
+@dataclass(frozen=True)
+class Hydrodynamics:
+    added_mass: Vec6 = setting((5.5, 12.7, 14.57, 0.12, 0.12, 0.12),
+                               "-X_udot ... -N_rdot (kg, kg m^2), Table 1", length=6, min=0.0)
+    linear_damping: Vec6 = setting((4.03, 6.22, 5.18, 0.07, 0.07, 0.07),
+                                   "-X_u ... -N_r (N s/m, N m s/rad), Table 1", length=6, min=0.0)
+    quadratic_damping: Vec6 = setting((18.18, 21.66, 36.99, 1.55, 1.55, 1.55),
+                                      "-X_u|u| ... -N_r|r| (N s^2/m^2, N m s^2/rad^2), Table 1",
+                                      length=6, min=0.0)
+
+
+@dataclass(frozen=True)
+class ThrusterModel:
+    time_constant_s: float = setting(0.0, "First-order thruster lag (0 = none)", min=0.0)
+    max_forward_n: float = setting(51.5, "Largest forward thrust (T200 at 16 V: 5.25 kgf)", min=0.0)
+    max_reverse_n: float = setting(39.9, "Largest reverse thrust magnitude (T200 at 16 V: 4.07 kgf)", min=0.0)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    name: str
+    rigid_body: RigidBody
+    hydrodynamics: Hydrodynamics
+    thruster_model: ThrusterModel
+    thrusters: tuple[ThrusterSpec, ...]
+
+    @property
+    def weight_n(self) -> float:
+        rb = self.rigid_body
+        return rb.mass_kg * GRAVITY_MPS2 if rb.weight_n is None else rb.weight_n
+
+    @cached_property
+    def rigid_body_mass_matrix(self) -> np.ndarray:
+        """M_RB of eq. (6) about the body origin with the CG at r_g (Fossen 2011, eq. 3.44).
+
+        Table 1's inertias are taken about the origin (I_o), so the lower right block is
+        diag(I_x, I_y, I_z) and only the m S(r_g) couplings come from the CG offset.
+        """
+        rb = self.rigid_body
+        m = rb.mass_kg
+        x, y, z = rb.cg_m
+        s_rg = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+        return np.block([[m * np.eye(3), -m * s_rg], [m * s_rg, np.diag(rb.inertia_kgm2)]])
+
+    @cached_property
+    def added_mass_matrix(self) -> np.ndarray:
+        """M_A = -diag(X_udot, ..., N_rdot) (eq. 5), diagonal for a symmetric vehicle."""
+        return np.diag(self.hydrodynamics.added_mass)
+
+    @cached_property
+    def mass_matrix(self) -> np.ndarray:
+        """M = M_RB + M_A (eq. 5)."""
+        return self.rigid_body_mass_matrix + self.added_mass_matrix
+
+    @cached_property
+    def mass_matrix_inv(self) -> np.ndarray:
+        return np.linalg.inv(self.mass_matrix)
+
+    @cached_property
+    def allocation(self) -> np.ndarray:
+        """B (6 x n_thrusters): tau = B f."""
+        from vehicle.thrusters import allocation_matrix
+
+        return allocation_matrix(self.thrusters)
+
+    @property
+    def n_thrusters(self) -> int:
+        return len(self.thrusters)
+
+
+def load_vehicle(path: str | Path) -> VehicleParams:
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: vehicle parameter file not found") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from exc
+    allowed = {"name", "rigid_body", "hydrodynamics", "thruster_model", "thrusters"}
+    unknown = sorted(set(doc) - allowed)
+    if unknown:
+        raise ConfigError(f"{path}: unknown section(s) {', '.join(unknown)}; valid: {', '.join(sorted(allowed))}")
+    raw_thrusters = doc.get("thrusters", [])
+    if not isinstance(raw_thrusters, list) or not raw_thrusters:
+        raise ConfigError(f"{path} [[thrusters]]: at least one thruster is required")
+    thrusters = tuple(
+        from_mapping(ThrusterSpec, t, f"{path} [[thrusters]] #{i + 1}") for i, t in enumerate(raw_thrusters)
+    )
+    params = VehicleParams(
+        name=str(doc.get("name", path.stem)),
+        rigid_body=from_mapping(RigidBody, doc.get("rigid_body"), f"{path} [rigid_body]"),
+        hydrodynamics=from_mapping(Hydrodynamics, doc.get("hydrodynamics"), f"{path} [hydrodynamics]"),
+        thruster_model=from_mapping(ThrusterModel, doc.get("thruster_model"), f"{path} [thruster_model]"),
+        thrusters=thrusters,
+    )
+    if np.linalg.matrix_rank(params.allocation) < 6:
+        raise ConfigError(f"{path} [[thrusters]]: the layout cannot produce every wrench (allocation rank < 6)")
+    return params

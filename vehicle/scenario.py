@@ -1,0 +1,284 @@
+"""Scenario files (scenarios/*.toml): everything one run needs, validated once at load.
+
+A scenario names the vehicle parameter files (plant and controller model separately, so runs
+with model mismatch are one line), the mission, the tank, the obstacles, the environment
+(current, disturbance), the run's duration, rate and seed, and the planner and controller
+sections. The planner and controller own their settings as dataclasses (host/); a scenario
+keeps those two tables raw and hands them over, so each setting has one default, in one place.
+Every error names the file, the key and the bad value.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vehicle import obstacles as ob
+from vehicle.config import ConfigError, from_mapping, setting
+from vehicle.params import VehicleParams, load_vehicle
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    duration_s: float = setting(30.0, "Simulated time limit of a run", min=0.0, exclusive_min=True)
+    rate_hz: float = setting(100.0, "Control rate (the paper's 100 Hz)", min=1.0, max=1000.0)
+    seed: int = setting(0, "Seed for every random draw in the run (noise, faults)", min=0)
+    plant_substeps: int = setting(2, "RK4 sub-steps per control period in the plant", min=1, max=100)
+
+
+@dataclass(frozen=True)
+class Mission:
+    start_m: Vec3 = setting((0.0, 0.0, 0.0), "Start position, NED (m)", length=3)
+    goal_m: Vec3 | None = setting(None, "Destination, NED (m)", length=3)
+    goal_relative_m: Vec3 | None = setting(None, "Destination relative to the start (m)", length=3)
+    extra_goals_m: tuple[float, ...] = setting((), "More destinations as a flat list x1,y1,z1,x2,...")
+    initial_heading_rad: float = setting(0.0, "Initial yaw psi (rad)", min=-math.pi, max=math.pi)
+    initial_speed_mps: float = setting(0.0, "Initial surge speed u (m/s)", min=0.0, max=5.0)
+    goal_tolerance_m: float = setting(0.2, "The goal counts as reached within this distance", min=0.0,
+                                      exclusive_min=True)
+
+
+@dataclass(frozen=True)
+class Tank:
+    min_m: Vec3 = setting((0.0, 0.0, 0.0), "Tank corner with the smallest x, y, z (NED, m)", length=3)
+    max_m: Vec3 = setting((10.0, 3.0, 1.2), "Opposite corner (m)", length=3)
+
+    def __post_init__(self) -> None:
+        if any(hi <= lo for lo, hi in zip(self.min_m, self.max_m)):
+            raise ValueError(f"tank max_m {self.max_m} must exceed min_m {self.min_m} on every axis")
+
+    def contains(self, point_m, margin_m: float = 0.0) -> bool:
+        p = np.asarray(point_m)
+        return bool(np.all(p >= np.asarray(self.min_m) + margin_m) and np.all(p <= np.asarray(self.max_m) - margin_m))
+
+
+@dataclass(frozen=True)
+class Environment:
+    current_ned_mps: Vec3 = setting((0.0, 0.0, 0.0), "Constant water current (NED, m/s)", length=3)
+    current_amplitude_mps: Vec3 = setting((0.0, 0.0, 0.0), "Sinusoidal current amplitude (m/s)", length=3)
+    current_period_s: float = setting(10.0, "Period of the sinusoidal current part", min=0.0, exclusive_min=True)
+    disturbance_body: tuple[float, ...] = setting((0.0,) * 6, "Constant body wrench omega (eq. 5)", length=6)
+
+    def current_at(self, t_s: float) -> np.ndarray:
+        phase = math.sin(2.0 * math.pi * t_s / self.current_period_s)
+        return np.asarray(self.current_ned_mps) + phase * np.asarray(self.current_amplitude_mps)
+
+
+@dataclass(frozen=True)
+class ObstacleEntry:
+    name: str = setting("", "Label (default obstacle N)")
+    shape: str = setting("sphere", "Superquadric shape of eq. (13)", choices=ob.SHAPES)
+    center_m: Vec3 = setting((0.0, 0.0, 0.0), "Centre at t = 0 (NED, m)", length=3)
+    radius_m: float = setting(0.5, "Sphere, cylinder and cone radius (m)", min=0.0, exclusive_min=True)
+    half_height_m: float = setting(0.5, "Cylinder and cone half height (m)", min=0.0, exclusive_min=True)
+    half_sizes_m: Vec3 = setting((0.5, 0.5, 0.5), "Cuboid half sizes (m)", length=3, min=0.0)
+    exponent: float | None = setting(None, "Shape exponent override (r, or p = q = r for a cuboid)", min=0.5)
+    motion: str = setting("static", "Motion law", choices=("static", "linear", "paper-sinusoid", "bouncing"))
+    velocity_mps: Vec3 = setting((0.0, 0.0, 0.0), "Velocity for linear and bouncing motion", length=3)
+    omega_radps: float = setting(1.0, "Angular rate of the paper's sinusoidal motion", min=0.0, exclusive_min=True)
+
+    def build(self, index: int, tank: Tank | None, where: str) -> ob.Obstacle:
+        shapes = {
+            "sphere": lambda: ob.sphere(self.radius_m),
+            "cylinder": lambda: ob.cylinder(self.radius_m, self.half_height_m,
+                                            *(() if self.exponent is None else (self.exponent,))),
+            "cone": lambda: ob.cone(self.radius_m, self.half_height_m,
+                                    *(() if self.exponent is None else (self.exponent,))),
+            "cuboid": lambda: ob.cuboid(self.half_sizes_m, *(() if self.exponent is None else (self.exponent,))),
+        }
+        try:
+            shape = shapes[self.shape]()
+        except ValueError as exc:
+            raise ConfigError(f"{where}: {exc}") from exc
+        if self.motion == "static":
+            motion = ob.Static()
+        elif self.motion == "linear":
+            motion = ob.Linear(self.velocity_mps)
+        elif self.motion == "paper-sinusoid":
+            vx, vy, _ = self.velocity_mps
+            motion = ob.PaperSinusoid(vx or 2.0, vy or 1.0, self.omega_radps)
+        else:
+            if tank is None:
+                raise ConfigError(f"{where} motion = 'bouncing': needs a [tank] to bounce in")
+            motion = ob.Bouncing(self.velocity_mps, tank.min_m, tank.max_m, shape.bounding_radius_m
+                                 if self.shape != "sphere" else self.radius_m)
+            try:
+                motion.position(0.0, np.asarray(self.center_m))
+            except ValueError as exc:
+                raise ConfigError(f"{where}: {exc}") from exc
+        return ob.Obstacle(self.name or f"obstacle {index + 1}", shape, self.center_m, motion)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    path: Path
+    description: str
+    run: RunSettings
+    mission: Mission
+    start_m: np.ndarray
+    goals_m: tuple[np.ndarray, ...]
+    tank: Tank | None
+    environment: Environment
+    obstacles: tuple[ob.Obstacle, ...]
+    plant_vehicle: VehicleParams
+    controller_vehicle: VehicleParams
+    planner: dict[str, Any]
+    controller: dict[str, Any]
+    board: dict[str, Any]
+
+    @property
+    def goal_m(self) -> np.ndarray:
+        return self.goals_m[0]
+
+    @property
+    def duration_s(self) -> float:
+        return self.run.duration_s
+
+    @property
+    def seed(self) -> int:
+        return self.run.seed
+
+    @property
+    def planner_variants(self) -> tuple[str, ...]:
+        return tuple(self.planner.get("variants", {}))
+
+    def planner_table(self, variant: str | None = None) -> dict[str, Any]:
+        return _merge_variant(self.planner, variant, self.path, "planner")
+
+    @property
+    def controller_variants(self) -> tuple[str, ...]:
+        return tuple(self.controller.get("variants", {}))
+
+    def controller_table(self, variant: str | None = None) -> dict[str, Any]:
+        return _merge_variant(self.controller, variant, self.path, "controller")
+
+    def obstacle_snapshot(self, t_s: float) -> ob.ObstacleSnapshot:
+        return ob.snapshot(self.obstacles, t_s)
+
+    def initial_state(self) -> np.ndarray:
+        """x0 = [eta; nu] at the start: level, heading as configured, surge at initial speed."""
+        x0 = np.zeros(12)
+        x0[0:3] = self.start_m
+        x0[5] = self.mission.initial_heading_rad
+        x0[6] = self.mission.initial_speed_mps
+        return x0
+
+
+def _merge_variant(table: dict[str, Any], variant: str | None, path: Path, section: str) -> dict[str, Any]:
+    base = {k: v for k, v in table.items() if k != "variants"}
+    if variant is None:
+        return base
+    variants = table.get("variants", {})
+    if variant not in variants:
+        known = ", ".join(variants) or "none"
+        raise ConfigError(f"{path} [{section}.variants]: no variant {variant!r}; known: {known}")
+    return {**base, **variants[variant]}
+
+
+_SECTIONS = {"name", "description", "run", "vehicle", "mission", "tank", "environment", "obstacles",
+             "planner", "controller", "board"}
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A path as given, or a bare name looked up in scenarios/ (`pool` -> scenarios/pool.toml)."""
+    path = Path(name_or_path)
+    if path.exists() or path.suffix:
+        return path
+    return SCENARIO_DIR / f"{path}.toml"
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    path = resolve_scenario_path(name_or_path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: scenario file not found") from exc
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{path}: not a valid TOML file ({exc})") from exc
+    unknown = sorted(set(doc) - _SECTIONS)
+    if unknown:
+        raise ConfigError(f"{path}: unknown section(s) {', '.join(unknown)}; valid: {', '.join(sorted(_SECTIONS))}")
+
+    run = from_mapping(RunSettings, doc.get("run"), f"{path} [run]")
+    mission = from_mapping(Mission, doc.get("mission"), f"{path} [mission]")
+    start = np.asarray(mission.start_m, dtype=float)
+    goals = _goals(mission, start, path)
+    tank = from_mapping(Tank, doc["tank"], f"{path} [tank]") if "tank" in doc else None
+    if tank is not None:
+        for label, point in [("start_m", start)] + [(f"goal {i + 1}", g) for i, g in enumerate(goals)]:
+            if not tank.contains(point):
+                raise ConfigError(f"{path} [mission] {label} = {tuple(point)}: outside the tank "
+                                  f"{tank.min_m}..{tank.max_m}")
+    environment = from_mapping(Environment, doc.get("environment"), f"{path} [environment]")
+
+    raw_obstacles = doc.get("obstacles", [])
+    if not isinstance(raw_obstacles, list):
+        raise ConfigError(f"{path} obstacles: expected an array of tables [[obstacles]]")
+    obstacles = []
+    for i, entry in enumerate(raw_obstacles):
+        where = f"{path} [[obstacles]] #{i + 1}"
+        obstacles.append(from_mapping(ObstacleEntry, entry, where).build(i, tank, where))
+    obstacles = tuple(obstacles)
+    snap0 = ob.snapshot(obstacles, 0.0)
+    for label, point in [("start_m", start)] + [(f"goal {i + 1}", g) for i, g in enumerate(goals)]:
+        if snap0.count and np.min(ob.surface_distance(point, snap0)) <= 0:
+            k = int(np.argmin(ob.surface_distance(point, snap0)))
+            raise ConfigError(f"{path} [mission] {label} = {tuple(point)}: inside {obstacles[k].name} at t = 0")
+
+    vehicle = doc.get("vehicle", {})
+    if not isinstance(vehicle, dict) or set(vehicle) - {"plant", "controller"}:
+        raise ConfigError(f"{path} [vehicle]: expected keys plant and controller (parameter file paths)")
+    plant_file = _relative(path, vehicle.get("plant", "vehicles/bluerov2_heavy.toml"))
+    controller_file = _relative(path, vehicle.get("controller", str(plant_file)))
+    for section in ("planner", "controller", "board"):
+        if not isinstance(doc.get(section, {}), dict):
+            raise ConfigError(f"{path} [{section}]: expected a table")
+
+    return Scenario(
+        name=str(doc.get("name", path.stem)),
+        path=path,
+        description=str(doc.get("description", "")),
+        run=run,
+        mission=mission,
+        start_m=start,
+        goals_m=goals,
+        tank=tank,
+        environment=environment,
+        obstacles=obstacles,
+        plant_vehicle=load_vehicle(plant_file),
+        controller_vehicle=load_vehicle(controller_file),
+        planner=dict(doc.get("planner", {})),
+        controller=dict(doc.get("controller", {})),
+        board=dict(doc.get("board", {})),
+    )
+
+
+def _goals(mission: Mission, start: np.ndarray, path: Path) -> tuple[np.ndarray, ...]:
+    if (mission.goal_m is None) == (mission.goal_relative_m is None):
+        raise ConfigError(f"{path} [mission]: give exactly one of goal_m and goal_relative_m")
+    first = np.asarray(mission.goal_m, float) if mission.goal_m is not None \
+        else start + np.asarray(mission.goal_relative_m, float)
+    extra = mission.extra_goals_m
+    if len(extra) % 3:
+        raise ConfigError(f"{path} [mission] extra_goals_m = {list(extra)}: length must be a multiple of 3")
+    goals = (first,) + tuple(np.asarray(extra[i:i + 3], float) for i in range(0, len(extra), 3))
+    for i, g in enumerate(goals):
+        if np.linalg.norm(g - start) < mission.goal_tolerance_m:
+            raise ConfigError(f"{path} [mission] goal {i + 1} = {tuple(g)}: already at the start")
+    return goals
+
+
+def _relative(scenario_path: Path, value: Any) -> Path:
+    if not isinstance(value, str):
+        raise ConfigError(f"{scenario_path} [vehicle]: parameter file must be a path string, got {value!r}")
+    p = Path(value)
+    return p if p.is_absolute() else scenario_path.parent / p
