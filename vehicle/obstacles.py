@@ -263,7 +263,8 @@ def surface_distance(point_m: np.ndarray, obs: ObstacleSnapshot, iterations: int
             hi = np.where(inside, hi, mid)
         s_star = np.where(homogeneous, s_exact, 0.5 * (lo + hi))
     # At the centre itself the ray is undefined: report minus the smallest semi-axis.
-    return np.where(norm > 0, norm * (1.0 - s_star), -np.min(obs.axes_m, axis=1))
+    at_center = norm == 0
+    return np.where(at_center, -np.min(obs.axes_m, axis=1), norm * (1.0 - np.where(at_center, 0.0, s_star)))
 
 
 def _gamma_along(s: np.ndarray, rel: np.ndarray, obs: ObstacleSnapshot) -> np.ndarray:

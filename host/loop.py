@@ -1,0 +1,73 @@
+"""The host's control loop, the same whether the board is in-process, on a pty or on CAN.
+
+Each cycle: read the board's state (which carries the time), update the reference from the
+planner, compute the command, write it, and hand the cycle's status to the monitor. The loop
+times the cycle with a monotonic counter; that measures computation, never what time it is.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from host.board import Board
+from host.monitor import CycleStatus, TimingMonitor
+
+
+@dataclass
+class Trace:
+    """What happened, one row per cycle: the raw material of every run metric and plot."""
+
+    time_s: list[float] = field(default_factory=list)
+    x: list[np.ndarray] = field(default_factory=list)
+    reference_m: list[np.ndarray] = field(default_factory=list)
+    thrust_n: list[np.ndarray] = field(default_factory=list)
+    status: list[str] = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "time_s": np.asarray(self.time_s),
+            "x": np.asarray(self.x).reshape(-1, 12),
+            "reference_m": np.asarray(self.reference_m).reshape(-1, 3),
+            "thrust_n": np.asarray(self.thrust_n).reshape(len(self.thrust_n), -1),
+            "status": np.asarray(self.status),
+        }
+
+
+@dataclass(frozen=True)
+class StopRule:
+    duration_s: float
+    goal_m: np.ndarray
+    goal_tolerance_m: float
+    settle_s: float = 1.0   # keep holding this long after first reaching the goal
+
+
+def run_loop(board: Board, reference, controller, monitor: TimingMonitor, stop: StopRule) -> Trace:
+    """Run cycles until the duration is used up or the goal was reached and held `settle_s`."""
+    trace = Trace()
+    reached_at = None
+    index = 0
+    while True:
+        state = board.read()
+        if state.time_s >= stop.duration_s - 1e-9:
+            break
+        if reached_at is not None and state.time_s - reached_at >= stop.settle_s:
+            break
+        started = time.perf_counter()
+        window = reference.update(state.time_s, state.x, state.obstacles)
+        out = controller.compute(state.x, window)
+        compute_s = time.perf_counter() - started
+        board.write(out.thrust_n)
+        monitor.record(CycleStatus(index, state.time_s, compute_s, out.solve_time_s, out.status,
+                                   out.thrust_n, out.clipped))
+        trace.time_s.append(state.time_s)
+        trace.x.append(state.x)
+        trace.reference_m.append(np.asarray(window.path_point_m, dtype=float))
+        trace.thrust_n.append(np.asarray(out.thrust_n, dtype=float))
+        trace.status.append(out.status)
+        if reached_at is None and np.linalg.norm(state.x[0:3] - stop.goal_m) <= stop.goal_tolerance_m:
+            reached_at = state.time_s
+        index += 1
+    return trace
