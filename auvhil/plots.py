@@ -47,6 +47,8 @@ def plot_run(trace: dict, obstacles_at, out_dir: str | Path, title: str, thrust_
     ax.set_xlabel("x north (m)")
     ax.set_ylabel("y east (m)")
     ax.set_zlabel("z down (m)")
+    span = np.ptp(np.vstack([x[:, 0:3], ref, snap0.centers_m]) if snap0.count else x[:, 0:3], axis=0)
+    ax.set_box_aspect(np.maximum(span, 0.2 * np.max(span)))
     ax.invert_zaxis()
     ax.set_title(title)
     ax.legend()

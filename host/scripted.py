@@ -16,10 +16,10 @@ from host.control_output import ControllerOutput
 # Pool demonstration: hold depth against the 2 N net buoyancy (Z = +2 N pushes down), surge,
 # turn toward the far corner, surge again, brake, hover.
 POOL_DEMO_PROFILE: tuple[tuple[float, tuple[float, ...]], ...] = (
-    (3.0, (20.0, 0.0, 2.0, 0.0, 0.0, 0.0)),
-    (1.5, (0.0, 0.0, 2.0, 0.0, 0.0, 1.0)),
-    (3.0, (20.0, 0.0, 2.0, 0.0, 0.0, 0.0)),
-    (1.5, (-20.0, 0.0, 2.0, 0.0, 0.0, 0.0)),
+    (3.0, (8.0, 0.0, 2.0, 0.0, 0.0, 0.0)),
+    (1.5, (0.0, 0.0, 2.0, 0.0, 0.0, 0.2)),
+    (3.0, (8.0, 0.0, 2.0, 0.0, 0.0, 0.0)),
+    (1.5, (-8.0, 0.0, 2.0, 0.0, 0.0, 0.0)),
     (3.0, (0.0, 0.0, 2.0, 0.0, 0.0, 0.0)),
 )
 

@@ -1,0 +1,53 @@
+"""`auvhil scenario`: list the shipped scenarios, or check one and show what it resolves to."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "List scenarios, or validate one (every section, including planner and controller)."
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", required=True)
+    sub.add_parser("list", help="the scenarios in scenarios/")
+    check = sub.add_parser("check", help="load and validate a scenario; exit 2 with the reason if it is bad")
+    check.add_argument("scenario", help="scenario name or TOML path")
+
+
+def run(args: argparse.Namespace) -> int:
+    from vehicle.config import ConfigError
+    from vehicle.scenario import SCENARIO_DIR, load_scenario
+
+    if args.action == "list":
+        for path in sorted(SCENARIO_DIR.glob("*.toml")):
+            try:
+                scn = load_scenario(path)
+                print(f"{path.stem:16s} {scn.description.splitlines()[0] if scn.description else ''}")
+            except ConfigError as exc:
+                print(f"{path.stem:16s} INVALID: {exc}")
+        return 0
+    try:
+        scn = load_scenario(args.scenario)
+        _check_host_sections(scn)
+    except ConfigError as exc:
+        print(f"error: {exc}")
+        return 2
+    print(f"{scn.path}: ok")
+    print(f"  start {tuple(scn.start_m)}, goals {[tuple(g) for g in scn.goals_m]}")
+    print(f"  {len(scn.obstacles)} obstacles ({sum(o.is_moving for o in scn.obstacles)} moving), "
+          f"tank {None if scn.tank is None else (scn.tank.min_m, scn.tank.max_m)}")
+    print(f"  plant {scn.plant_vehicle.name}; controller model {scn.controller_vehicle.name}")
+    print(f"  {scn.run.duration_s} s at {scn.run.rate_hz} Hz, seed {scn.run.seed}")
+    return 0
+
+
+def _check_host_sections(scn) -> None:
+    """The planner and controller sections belong to host/; validate them with host's own types."""
+    from host.controller_config import ControllerConfig
+    from host.planner_config import PlannerConfig
+    from vehicle.config import from_mapping
+
+    for variant in (None, *scn.planner_variants):
+        from_mapping(PlannerConfig, scn.planner_table(variant), f"{scn.path} [planner{'.variants.' + variant if variant else ''}]")
+    for variant in (None, *scn.controller_variants):
+        from_mapping(ControllerConfig, scn.controller_table(variant), f"{scn.path} [controller{'.variants.' + variant if variant else ''}]")
