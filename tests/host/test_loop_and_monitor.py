@@ -1,0 +1,41 @@
+import numpy as np
+import pytest
+
+from auvhil.runner import fly_scripted
+from host.monitor import CycleStatus, TimingMonitor
+from host.run_metrics import distance_to_polyline
+
+
+def cycle(i, compute_s, thrust, status="ok", clipped=0):
+    return CycleStatus(i, i * 0.01, compute_s, compute_s / 2, status, np.asarray(thrust, float), clipped)
+
+
+def test_monitor_counts_deadline_misses_violations_clips_and_failures():
+    mon = TimingMonitor(0.01, 40.0)
+    mon.record(cycle(0, 0.002, [10, -40]))
+    mon.record(cycle(1, 0.012, [41, 0], clipped=2))
+    mon.record(cycle(2, 0.003, [np.nan, 0], status="fallback_neutral"))
+    report = mon.report()
+    assert report["cycles"] == 3
+    assert report["deadline_misses"] == 1
+    assert report["limit_violations"] == 2  # 41 N and NaN
+    assert report["clipped_outputs"] == 2
+    assert report["solver_failures"] == 1
+    assert report["cycle_time_ms"]["max"] == pytest.approx(12.0)
+
+
+def test_distance_to_polyline():
+    poly = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0.0]])
+    pts = np.array([[0.5, 0.2, 0], [1.3, 0.5, 0], [2, 2, 0], [-1, 0, 0.0]])
+    assert np.allclose(distance_to_polyline(pts, poly), [0.2, 0.3, np.hypot(1, 1), 1.0])
+
+
+def test_scripted_flight_through_the_loop():
+    result = fly_scripted("pool")
+    timing = result.timing
+    assert timing["cycles"] == 1200  # 12 s profile at 100 Hz, lockstep
+    assert timing["statuses"] == {"scripted": 1200}
+    assert timing["limit_violations"] == 0
+    x = result.trace["x"]
+    assert x[-1, 0] - x[0, 0] > 2.0  # the surge segments moved it forward
+    assert np.all(np.isfinite(x))
