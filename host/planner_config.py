@@ -1,0 +1,83 @@
+"""Settings of the path planners, declared once (IIFDS: paper section 3.2; A* baseline).
+
+A scenario's `[planner]` table becomes `PlannerConfig` and its optional `[planner.astar]`
+sub-table `AStarConfig` through `configs_from_table(scn.planner_table(variant), where)`
+(`vehicle.config.from_mapping` underneath). The defaults are the paper-static settings of
+section 4.1 (rho = 1.5, sigma = 0.5, theta = 0.5) with V = 1 m/s and a 0.05 s step, the step
+that reproduces Table 2; docs/PLANNER.md says why each guard value was chosen.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from vehicle.config import from_mapping, setting
+
+ADAPTATION_LAWS = ("surface", "centre", "constant")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    # --- the paper's parameters (eqs. 14, 20-22, 25, 29) ---------------------------------
+    rho0: float = setting(1.5, "Repulsion factor rho_k^0 of eq. (21) (> 0)", key="rho", min=0.0, exclusive_min=True)
+    sigma0: float = setting(0.5, "Tangential factor sigma_k^0 of eq. (22) (> 0)", key="sigma", min=0.0,
+                           exclusive_min=True)
+    theta: float = setting(0.5, "Tangential direction angle theta of eq. (25), rad: 0 = side (x' = t1), "
+                                "pi/2 = over/under (y' = t2)", min=-3.141592653589793, max=3.141592653589793)
+    lambda_: float = setting(5.0, "Dynamic reaction coefficient lambda of eq. (29) (> 0)", key="lambda",
+                             min=0.0, exclusive_min=True)
+    speed_mps: float = setting(1.0, "Confluence speed V of eq. (14), m/s", min=0.0, exclusive_min=True)
+    step_s: float = setting(0.05, "Integration step Delta_t of eq. (32) for whole-path planning, s (0.05 s "
+                                   "at V = 1 m/s reproduces the direction angles of Table 2)",
+                            min=0.0, exclusive_min=True)
+    adaptation: str = setting("surface", "rho_k/sigma_k law: 'surface' = eqs. (21-22) with d(P, O_k) the "
+                                         "distance to the obstacle surface (the paper's text), 'centre' = the "
+                                         "same with the distance to the centre, 'constant' = rho0, sigma0",
+                              choices=ADAPTATION_LAWS)
+    # --- guards (docs/PLANNER.md) -------------------------------------------------------
+    coefficient_floor: float = setting(0.05, "Lower bound on rho_k and sigma_k: the law of eqs. (21-22) "
+                                             "tends to 0 at the surface and near the goal", min=0.0,
+                                       exclusive_min=True)
+    speed_cap: float = setting(5.0, "Cap on |u_bar| as a multiple of V (moving obstacles can ask for more)",
+                               min=1.0)
+    ignore_when_leaving: bool = setting(False, "Use M_k = I while moving away from obstacle k "
+                                               "(n_k . (u - v_k) >= 0), as one public implementation does")
+    goal_tolerance_m: float = setting(0.05, "Goal reached within this distance; the path ends exactly on "
+                                           "the goal", min=0.0, exclusive_min=True)
+    max_steps: int = setting(5000, "Step budget for whole-path planning; exhausted -> status 'budget'", min=1)
+    trap_steps: int = setting(100, "Trap detection K: no progress for this many steps -> status 'trapped'",
+                              min=2)
+    trap_progress_m: float = setting(0.05, "Progress that resets the trap counter: the best distance to the "
+                                           "goal must shrink by this much within trap_steps", min=0.0)
+    stagnation_ratio: float = setting(1e-3, "|u_bar| < ratio * V counts as a stagnation point", min=0.0,
+                                      exclusive_min=True)
+
+
+@dataclass(frozen=True)
+class AStarConfig:
+    resolution_m: float = setting(0.1, "Grid cell size, m", min=0.0, exclusive_min=True)
+    connectivity: int = setting(26, "Neighbours per cell: 6 (faces), 18 (+ edges) or 26 (+ corners)",
+                                choices=(6, 18, 26))
+    margin_m: float = setting(0.0, "Safety margin: cells closer than this to an obstacle surface are "
+                                   "blocked (obstacle inflation), m", min=0.0)
+    padding_m: float = setting(0.5, "Grid extends this far beyond the box around start, goal and "
+                                    "obstacles (ignored when the scenario has a tank), m", min=0.0)
+    tie_break: str = setting("h", "Among equal f = g + h, expand first: 'h' the smaller heuristic (dives "
+                                  "towards the goal, far fewer expansions), 'none' the lower cell index (plain A*)",
+                             choices=("h", "none"))
+    max_cells: int = setting(20_000_000, "Refuse grids bigger than this (memory guard)", min=1)
+
+    def __post_init__(self) -> None:
+        # from_mapping checks `choices` for strings only; an int choice is checked here.
+        if self.connectivity not in (6, 18, 26):
+            raise ValueError(f"connectivity = {self.connectivity!r}: expected 6, 18 or 26")
+
+
+def configs_from_table(table: Mapping[str, Any] | None, where: str) -> tuple[PlannerConfig, AStarConfig]:
+    """`[planner]` (with its optional `[planner.astar]` sub-table) -> the two config objects."""
+    table = dict(table or {})
+    astar = table.pop("astar", None)
+    return (from_mapping(PlannerConfig, table, where),
+            from_mapping(AStarConfig, astar, f"{where[:-1]}.astar]" if where.endswith("]") else f"{where} astar"))
