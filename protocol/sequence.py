@@ -1,0 +1,87 @@
+"""Per-stream sequence tracking: loss, duplicates and reordering, each counted.
+
+Every sender numbers each message id separately, 0, 1, ..., 255, 0, ... . A receiver keeps, per
+stream (message id), the newest sequence number seen and two 32-bit windows behind it: which
+numbers arrived and which were skipped (counted lost). A number ahead of the newest by 1..127 is
+new (the gap is counted lost); one behind it within the window is either a duplicate (already
+seen) or a reordered late arrival (it was counted lost, so `lost` is decremented); one further
+behind means the sender restarted its counter (`resync`).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+WINDOW = 32
+_WINDOW_MASK = (1 << WINDOW) - 1
+
+
+class SeqEvent(enum.Enum):
+    FIRST = "first"
+    IN_ORDER = "in_order"
+    GAP = "gap"  # new, after one or more lost frames
+    DUPLICATE = "duplicate"
+    REORDERED = "reordered"  # older than the newest, not seen before
+    RESYNC = "resync"
+
+
+@dataclass
+class _Stream:
+    newest: int
+    seen: int = 1  # bit k: newest - k arrived
+    missing: int = 0  # bit k: newest - k was counted lost
+
+
+@dataclass
+class SeqTracker:
+    lost: int = 0
+    duplicate: int = 0
+    reordered: int = 0
+    resync: int = 0
+    _streams: dict[object, _Stream] = field(default_factory=dict, init=False, repr=False)
+
+    def observe(self, stream: object, seq: int) -> SeqEvent:
+        state = self._streams.get(stream)
+        if state is None:
+            self._streams[stream] = _Stream(seq)
+            return SeqEvent.FIRST
+        ahead = (seq - state.newest) & 0xFF
+        if ahead == 1:  # the common case, kept short
+            state.newest = seq
+            state.seen = ((state.seen << 1) | 1) & _WINDOW_MASK
+            state.missing = (state.missing << 1) & _WINDOW_MASK
+            return SeqEvent.IN_ORDER
+        if ahead == 0:
+            self.duplicate += 1
+            return SeqEvent.DUPLICATE
+        if ahead < 128:
+            skipped = ahead - 1
+            self.lost += skipped
+            state.newest = seq
+            state.seen = ((state.seen << ahead) | 1) & _WINDOW_MASK
+            state.missing = ((state.missing << ahead) | (((1 << ahead) - 1) ^ 1)) & _WINDOW_MASK
+            return SeqEvent.GAP
+        behind = 256 - ahead
+        bit = 1 << behind
+        if behind >= WINDOW:
+            self.resync += 1
+            self._streams[stream] = _Stream(seq)
+            return SeqEvent.RESYNC
+        if state.seen & bit:
+            self.duplicate += 1
+            return SeqEvent.DUPLICATE
+        if state.missing & bit:
+            self.lost -= 1
+            state.missing &= ~bit
+        state.seen |= bit
+        self.reordered += 1
+        return SeqEvent.REORDERED
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "seq_lost": self.lost,
+            "seq_duplicate": self.duplicate,
+            "seq_reordered": self.reordered,
+            "seq_resync": self.resync,
+        }

@@ -1,0 +1,65 @@
+"""The derived files match the spec; the vectors match the codecs; the budget holds."""
+
+from __future__ import annotations
+
+import json
+
+import cantools
+
+from protocol import budget, generate, spec, vectors
+
+
+def test_committed_dbc_is_what_the_generator_writes_now():
+    assert generate.DBC_PATH.read_text() == generate.render_dbc()
+    assert len(cantools.database.load_file(generate.DBC_PATH).messages) > len(spec.MESSAGES)
+
+
+def test_committed_doc_tables_are_what_the_generator_writes_now():
+    doc = generate.DOC_PATH.read_text()
+    assert doc == generate.render_doc(doc)
+    assert generate.outdated() == []
+
+
+def test_doc_generation_replaces_stale_tables():
+    doc = generate.DOC_PATH.read_text()
+    stale = doc.replace("| 0x21 | STATE |", "| 0x21 | STATE_OLD |")
+    assert stale != doc and generate.render_doc(stale) == doc
+
+
+def test_committed_vectors_are_what_the_codecs_produce_now():
+    assert vectors.VECTORS_PATH.read_text() == vectors.render()
+    assert vectors.check() == []
+
+
+def test_vector_check_catches_a_changed_byte_and_a_wrong_reject(tmp_path):
+    data = json.loads(vectors.VECTORS_PATH.read_text())
+    serial = data["vectors"][0]["serial"]
+    data["vectors"][0]["serial"] = serial[:-2] + f"{int(serial[-2:], 16) ^ 1:02x}"
+    data["rejects"][0]["reason"] = "unknown_id"
+    path = tmp_path / "vectors.json"
+    path.write_text(json.dumps(data))
+    errors = vectors.check(path)
+    assert any("HELLO" in e and "serial" in e for e in errors)
+    assert any(e.startswith("reject unknown_id") for e in errors)
+
+
+def test_vectors_cover_every_message_and_rejection_reason():
+    data = json.loads(vectors.VECTORS_PATH.read_text())
+    assert {v["message"] for v in data["vectors"]} == set(spec.BY_NAME)
+    assert {r["reason"] for r in data["rejects"]} == {"bad_crc", "wrong_version", "unknown_id", "bad_length", "truncated"}
+
+
+def test_every_cycle_fits_the_uart_with_30_percent_margin_each_direction():
+    assert budget.LINE_BYTES_PER_CYCLE == 115.2
+    for node in spec.NODES:
+        d = budget.direction(node)
+        assert d.worst_cycle_bytes <= budget.ALLOWED_BYTES_PER_CYCLE, node
+        assert d.worst_margin >= 0.30 and d.average_margin >= 0.30
+    board = budget.direction(spec.BOARD)
+    assert board.worst_cycle_bytes == 39 + 27  # STATE + OBSTACLE
+    assert budget.obstacle_refresh_hz() >= 10
+
+
+def test_schema_hash_changes_with_the_table():
+    text = spec.schema_text()
+    assert "THRUSTER_CMD" in text and "thrust_8 i16 0.01" in text
