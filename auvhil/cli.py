@@ -13,6 +13,12 @@ import importlib
 import sys
 
 SUBCOMMANDS: dict[str, str] = {
+    "plan": "auvhil.cmd_plan",
+    "protocol": "auvhil.cmd_protocol",
+    "run": "auvhil.cmd_run",
+    "sim": "auvhil.cmd_sim",
+    "fly": "auvhil.cmd_fly",
+    "scenario": "auvhil.cmd_scenario",
 }
 
 
@@ -37,6 +43,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # Output piped into e.g. `head` that stopped reading: not an error of ours.
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -42,12 +42,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check_host_sections(scn) -> None:
-    """The planner and controller sections belong to host/; validate them with host's own types."""
-    from host.controller_config import ControllerConfig
-    from host.planner_config import PlannerConfig
-    from vehicle.config import from_mapping
+    """The planner and controller sections belong to host/; validate them with host's own readers."""
+    from host.controller_config import controller_config
+    from host.planner_config import configs_from_table
 
     for variant in (None, *scn.planner_variants):
-        from_mapping(PlannerConfig, scn.planner_table(variant), f"{scn.path} [planner{'.variants.' + variant if variant else ''}]")
+        configs_from_table(scn.planner_table(variant), f"{scn.path} [planner{_variant(variant)}]")
     for variant in (None, *scn.controller_variants):
-        from_mapping(ControllerConfig, scn.controller_table(variant), f"{scn.path} [controller{'.variants.' + variant if variant else ''}]")
+        controller_config(scn.controller_table(variant), f"{scn.path} [controller{_variant(variant)}]")
+
+
+def _variant(name: str | None) -> str:
+    return f".variants.{name}" if name else ""

@@ -1,0 +1,42 @@
+"""`auvhil sim`: the closed loop (IIFDS + NMPC + plant) in one process, lockstep."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "Closed loop in one process: IIFDS replanning and NMPC at the scenario's rate against the plant."
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default="pool", help="scenario name or TOML path (default: pool)")
+    parser.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    parser.add_argument("--mode", choices=("rti", "sqp", "ipopt"), default=None,
+                        help="NMPC solver (default: the scenario's, else rti)")
+    parser.add_argument("--variant", default=None, help="planner variant of the scenario (e.g. path3)")
+    parser.add_argument("--json", default=None, help="write the summary as JSON here")
+    parser.add_argument("--plot", default=None, metavar="DIR", help="write summary, trace and plots to DIR")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from auvhil.runner import print_summary, simulate, write_outputs
+    from vehicle.config import ConfigError
+
+    if args.duration is not None and not args.duration > 0:
+        print(f"error: --duration must be positive, got {args.duration}")
+        return 2
+    try:
+        result = simulate(args.scenario, args.mode, args.duration, args.variant)
+    except ConfigError as exc:
+        print(f"error: {exc}")
+        return 2
+    print_summary(result)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result.summary(), indent=2) + "\n")
+    if args.plot:
+        for path in write_outputs(result, args.plot):
+            print(f"wrote {path}")
+    return 0 if result.metrics["reached_goal"] else 1
