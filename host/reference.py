@@ -1,0 +1,257 @@
+"""The NMPC's reference (paper eqs. 33-34: P_r(t)) over the prediction horizon, two sources.
+
+Every control cycle the loop calls `window = reference.update(t_s, x, obstacles)` and hands the
+window to the controller. A window holds N + 1 reference nodes: node 0 is the reference at the
+current time (`path_point_m`, what the tracking metrics compare the vehicle with) and node k
+the reference k prediction steps later.
+
+* `IifdsReference`: dynamic IIFDS replanning every cycle (section 3.1 / Algorithm 1, the pool
+  experiment). A carrot point is advanced along the IIFDS flow (eq. 31-32, host/iifds.py) from
+  the previous carrot by one control period with the obstacle snapshot just received; the
+  horizon is rolled forward from the carrot with the same flow, obstacles extrapolated by their
+  velocities. The speed tapers to zero at the goal (v = min(u_bar, sqrt(2 a d_goal))) and the
+  carrot slows and stops when it leads the vehicle by more than `max_lead_m` (a lagging
+  vehicle is waited for, not abandoned).
+* `PathReference`: a precomputed path (A* or whole-path IIFDS) parametrised by arc length and
+  flown at speed V with a trapezoidal speed profile (accelerate from the initial speed, stop
+  at the end), for Table 5.
+
+Heading: the vehicle is fully actuated; the yaw reference is constant, the direction from the
+start to the goal (`yaw_mode="goal"`), or the path tangent (`"tangent"`); REFERENCES.md reports
+it hardly matters for tracking.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from host.iifds import Status, flow_velocity, prepare
+from host.planner_config import PlannerConfig
+from vehicle.obstacles import ObstacleSnapshot
+
+
+@dataclass(frozen=True)
+class ReferenceWindow:
+    positions_m: np.ndarray          # (N + 1, 3) NED; [0] at t, [k] at t + k step_s
+    velocities_mps: np.ndarray       # (N + 1, 3) NED reference velocity at each node
+    yaw_rad: np.ndarray              # (N + 1,)
+    step_s: float                    # time between nodes (= the controller's prediction step)
+    path_point_m: np.ndarray         # (3,) the current reference point on the planned path
+    goal_reached: bool               # the vehicle is within the goal tolerance of the last goal
+    yaw_rate_radps: np.ndarray | None = None   # (N + 1,) or None (= 0)
+    status: str = "ok"               # planner status of node 0 (host.iifds.Status values)
+    speed_mps: float = 0.0           # reference speed at node 0
+
+
+def hold_window(position_m, yaw_rad: float, horizon: int, step_s: float, goal_reached: bool = True) -> ReferenceWindow:
+    """A window that holds one pose with zero velocity (station keeping, tests)."""
+    p = np.tile(np.asarray(position_m, dtype=float).reshape(1, 3), (horizon + 1, 1))
+    return ReferenceWindow(p, np.zeros((horizon + 1, 3)), np.full(horizon + 1, float(yaw_rad)), step_s,
+                           p[0].copy(), goal_reached)
+
+
+def _yaw_of(mode, start, goal, tangent):
+    if isinstance(mode, (int, float)):
+        return float(mode)
+    if mode == "goal":
+        d = np.asarray(goal) - np.asarray(start)
+        return math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > 1e-9 else 0.0
+    if mode == "tangent":
+        return math.atan2(tangent[1], tangent[0]) if math.hypot(tangent[0], tangent[1]) > 1e-9 else None
+    raise ValueError(f"yaw_mode {mode!r}: expected 'goal', 'tangent' or a number (rad)")
+
+
+class PathReference:
+    """A fixed polyline flown at speed V along its arc length (trapezoidal speed profile)."""
+
+    def __init__(self, points_m, horizon: int, step_s: float, speed_mps: float = 1.0, accel_mps2: float = 0.5,
+                 initial_speed_mps: float = 0.0, goal_tolerance_m: float = 0.1, yaw_mode="goal",
+                 t0_s: float | None = None) -> None:
+        pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-12])
+        self.points_m = pts = pts[keep]
+        if len(pts) < 2:
+            raise ValueError("a path needs at least two distinct points")
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        self.s_nodes = np.concatenate([[0.0], np.cumsum(seg)])
+        self.length_m = float(self.s_nodes[-1])
+        self.tangents = np.diff(pts, axis=0) / seg[:, None]
+        self.N, self.step_s = horizon, step_s
+        self.speed, self.accel = speed_mps, accel_mps2
+        self.goal_m = pts[-1]
+        self.goal_tolerance_m = goal_tolerance_m
+        self.yaw_mode = yaw_mode
+        self._yaw_const = _yaw_of(yaw_mode, pts[0], pts[-1], None) if yaw_mode != "tangent" else None
+        self.t0_s = t0_s
+        # speed profile v(s) = min(V, sqrt(v0^2 + 2 a s), sqrt(2 a (L - s))), tabulated in time
+        dt = 0.002
+        ts, ss, vs = [0.0], [0.0], [min(initial_speed_mps, speed_mps)]
+        s, L = 0.0, self.length_m
+        v0 = min(initial_speed_mps, speed_mps)
+        while s < L and len(ts) < 2_000_000:
+            v = min(speed_mps, math.sqrt(v0 * v0 + 2 * accel_mps2 * s), math.sqrt(2 * accel_mps2 * max(L - s, 0.0)))
+            v = max(v, 0.05 * min(speed_mps, 1.0)) if L - s > 1e-6 else 0.0  # never stall short of the end
+            s = min(L, s + v * dt)
+            ts.append(ts[-1] + dt)
+            ss.append(s)
+            vs.append(v if s < L else 0.0)
+        self._t_tab, self._s_tab, self._v_tab = np.array(ts), np.array(ss), np.array(vs)
+        self.duration_s = float(ts[-1])
+
+    def reset(self) -> None:
+        self.t0_s = None
+
+    def _at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        i = np.clip(np.searchsorted(self.s_nodes, s, side="right") - 1, 0, len(self.tangents) - 1)
+        return self.points_m[i] + (s - self.s_nodes[i])[:, None] * self.tangents[i], self.tangents[i]
+
+    def update(self, t_s: float, x=None, obstacles=None) -> ReferenceWindow:
+        if self.t0_s is None:
+            self.t0_s = t_s
+        tau = (t_s - self.t0_s) + self.step_s * np.arange(self.N + 1)
+        s = np.interp(tau, self._t_tab, self._s_tab)
+        v = np.interp(tau, self._t_tab, self._v_tab)
+        pos, tan = self._at(s)
+        vel = tan * v[:, None]
+        if self._yaw_const is None:
+            yaw = np.unwrap(np.arctan2(tan[:, 1], tan[:, 0]))
+        else:
+            yaw = np.full(self.N + 1, self._yaw_const)
+        reached = x is not None and bool(np.linalg.norm(np.asarray(x)[0:3] - self.goal_m) <= self.goal_tolerance_m)
+        return ReferenceWindow(pos, vel, yaw, self.step_s, pos[0].copy(), reached, speed_mps=float(v[0]))
+
+
+@dataclass
+class _IifdsState:
+    carrot: np.ndarray | None = None
+    t_last: float | None = None
+    history: list = field(default_factory=list)
+
+
+class IifdsReference:
+    """Dynamic IIFDS replanning every control cycle: carrot + horizon rolled along the flow."""
+
+    def __init__(self, goal_m, planner_cfg: PlannerConfig, horizon: int, step_s: float,
+                 decel_mps2: float = 0.5, max_lead_m: float = 0.3, goal_tolerance_m: float = 0.1,
+                 yaw_mode="goal", start_m=None, record: bool = True) -> None:
+        self.goal_m = np.asarray(goal_m, dtype=float).reshape(3)
+        self.cfg = planner_cfg
+        self.N, self.step_s = horizon, step_s
+        self.decel = decel_mps2
+        self.max_lead_m = max_lead_m
+        self.goal_tolerance_m = goal_tolerance_m
+        self.yaw_mode = yaw_mode
+        self.start_m = None if start_m is None else np.asarray(start_m, dtype=float)
+        self.record = record
+        self.reset()
+
+    def reset(self) -> None:
+        self._s = _IifdsState()
+        self._yaw_prev = None
+
+    @property
+    def points_m(self) -> np.ndarray:
+        """Every carrot so far (the replanned path), (M, 3)."""
+        return np.array(self._s.history) if self._s.history else np.zeros((0, 3))
+
+    def _velocity(self, p: np.ndarray, f) -> tuple[np.ndarray, Status]:
+        """IIFDS flow at p, speed tapered to reach zero at the goal."""
+        d_goal = float(np.linalg.norm(self.goal_m - p))
+        if d_goal <= 1e-9:
+            return np.zeros(3), Status.AT_GOAL
+        if f is None:
+            u = (self.goal_m - p) * (self.cfg.speed_mps / d_goal)
+            status = Status.OK
+        else:
+            u, status = flow_velocity(p, self.goal_m, f, self.cfg)
+            if status is Status.AT_GOAL:  # inside the planner's tolerance: head straight in
+                u = (self.goal_m - p) * (self.cfg.speed_mps / d_goal)
+        speed = float(np.linalg.norm(u))
+        cap = math.sqrt(2.0 * self.decel * d_goal)
+        if speed > cap:
+            u = u * (cap / speed)
+        return u, status
+
+    def _advance(self, p: np.ndarray, f, dt: float) -> tuple[np.ndarray, np.ndarray, Status]:
+        u, status = self._velocity(p, f)
+        step = u * dt
+        to_goal = self.goal_m - p
+        if step @ step >= to_goal @ to_goal:
+            return self.goal_m.copy(), u, status
+        return p + step, u, status
+
+    def update(self, t_s: float, x, obstacles: ObstacleSnapshot | None) -> ReferenceWindow:
+        st = self._s
+        pos = np.asarray(x, dtype=float)[0:3]
+        f = prepare(obstacles) if obstacles is not None and obstacles.count else None
+        if st.carrot is None or not np.all(np.isfinite(st.carrot)):
+            st.carrot = pos.copy() if np.all(np.isfinite(pos)) else (self.start_m if self.start_m is not None
+                                                                      else np.zeros(3)).copy()
+            st.t_last = t_s
+            if self.start_m is None:
+                self.start_m = st.carrot.copy()
+        dt = max(0.0, t_s - st.t_last)
+        if dt > 0.0:
+            lead = float(np.linalg.norm(st.carrot - pos)) if np.all(np.isfinite(pos)) else 0.0
+            # full speed up to half the allowed lead, then slower, stopped at max_lead_m
+            factor = min(1.0, max(0.0, 2.0 * (1.0 - lead / self.max_lead_m)))
+            if factor > 0.0:
+                st.carrot, _, _ = self._advance(st.carrot, f, dt * factor)
+            st.t_last = t_s
+        if self.record:
+            st.history.append(st.carrot.copy())
+        # horizon: nodes k = 0..N from the carrot, obstacles extrapolated to t + k step
+        nodes = np.empty((self.N + 1, 3))
+        vels = np.empty((self.N + 1, 3))
+        p = st.carrot
+        status0 = Status.OK
+        for k in range(self.N + 1):
+            fk = f
+            if f is not None and f.moving and k > 0:
+                fk = dataclasses.replace(f, centers_m=f.centers_m + (k * self.step_s) * f.velocities_mps)
+            nodes[k] = p
+            if k < self.N:
+                p_next, u, status = self._advance(p, fk, self.step_s)
+            else:
+                u, status = self._velocity(p, fk)
+            vels[k] = u
+            if k == 0:
+                status0 = status
+            p = p_next if k < self.N else p
+        yaw = self._yaw(nodes, vels)
+        reached = bool(np.all(np.isfinite(pos)) and np.linalg.norm(pos - self.goal_m) <= self.goal_tolerance_m)
+        return ReferenceWindow(nodes, vels, yaw, self.step_s, nodes[0].copy(), reached,
+                               status=str(status0.value), speed_mps=float(np.linalg.norm(vels[0])))
+
+    def _yaw(self, nodes, vels) -> np.ndarray:
+        if self.yaw_mode == "tangent":
+            out = np.empty(self.N + 1)
+            prev = self._yaw_prev
+            for k in range(self.N + 1):
+                y = _yaw_of("tangent", None, None, vels[k])
+                y = prev if y is None else y
+                out[k] = 0.0 if y is None else y
+                prev = out[k]
+            self._yaw_prev = out[0]
+            return np.unwrap(out)
+        return np.full(self.N + 1, _yaw_of(self.yaw_mode, self.start_m, self.goal_m, None))
+
+
+def planner_config_for(scn, variant: str | None = None) -> PlannerConfig:
+    """The scenario's [planner] table as a PlannerConfig (host.planner_config's own reader)."""
+    from host.planner_config import configs_from_table
+
+    where = f"{scn.path} [planner{'.variants.' + variant if variant else ''}]"
+    return configs_from_table(scn.planner_table(variant), where)[0]
+
+
+def iifds_reference_for(scn, horizon: int, step_s: float, planner_cfg: PlannerConfig | None = None,
+                        **options) -> IifdsReference:
+    """The pool experiment's source: dynamic IIFDS replanning every cycle toward the scenario goal."""
+    cfg = planner_config_for(scn) if planner_cfg is None else planner_cfg
+    options.setdefault("goal_tolerance_m", scn.mission.goal_tolerance_m)
+    return IifdsReference(scn.goal_m, cfg, horizon, step_s, start_m=scn.start_m, **options)
