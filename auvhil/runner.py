@@ -26,21 +26,24 @@ class RunResult:
     trace: dict
     metrics: dict
     timing: dict
+    samples_s: dict
     thrust_limit_n: float
 
     def summary(self) -> dict:
         return {"scenario": self.scenario.name, "mode": self.mode, **self.metrics, "timing": self.timing}
 
 
-def _run(scenario: Scenario, reference, controller, thrust_limit_n: float, duration_s: float, mode: str,
-         settle_s: float = 1.0) -> RunResult:
+def run_closed_loop(scenario: Scenario, reference, controller, thrust_limit_n: float,
+                    duration_s: float | None = None, mode: str = "nmpc", settle_s: float = 1.0) -> RunResult:
+    """Any reference and controller, through host.loop, against the lockstep emulated board."""
     board = LockstepBoard(scenario)
     monitor = TimingMonitor(board.period_s, thrust_limit_n)
-    stop = StopRule(duration_s, scenario.goal_m, scenario.mission.goal_tolerance_m, settle_s)
+    duration = scenario.duration_s if duration_s is None else duration_s
+    stop = StopRule(duration, scenario.goal_m, scenario.mission.goal_tolerance_m, settle_s)
     trace = run_loop(board, reference, controller, monitor, stop).arrays()
     board.close()
     metrics = run_metrics(trace, scenario.obstacles, scenario.goal_m, scenario.mission.goal_tolerance_m)
-    return RunResult(scenario, mode, trace, metrics, monitor.report(), thrust_limit_n)
+    return RunResult(scenario, mode, trace, metrics, monitor.report(), monitor.samples_s(), thrust_limit_n)
 
 
 def fly_scripted(scenario_name: str, thrust_limit_n: float = 40.0) -> RunResult:
@@ -48,8 +51,8 @@ def fly_scripted(scenario_name: str, thrust_limit_n: float = 40.0) -> RunResult:
 
     scenario = load_scenario(scenario_name)
     controller = ScriptedThrust(scenario.controller_vehicle.allocation, thrust_limit_n)
-    return _run(scenario, HereReference(), controller, thrust_limit_n, controller.duration_s, "scripted",
-                settle_s=float("inf"))
+    return run_closed_loop(scenario, HereReference(), controller, thrust_limit_n, controller.duration_s,
+                           "scripted", settle_s=float("inf"))
 
 
 def simulate(scenario_name: str, mode: str | None = None, duration_s: float | None = None,
@@ -65,8 +68,7 @@ def simulate(scenario_name: str, mode: str | None = None, duration_s: float | No
     controller = NmpcController(scenario.controller_vehicle, cfg, 1.0 / scenario.run.rate_hz)
     reference = iifds_reference_for(scenario, cfg.horizon, controller.prediction_step_s,
                                     planner_config_for(scenario, planner_variant))
-    return _run(scenario, reference, controller, cfg.thrust_limit_n,
-                scenario.duration_s if duration_s is None else duration_s, f"nmpc-{cfg.mode}")
+    return run_closed_loop(scenario, reference, controller, cfg.thrust_limit_n, duration_s, f"nmpc-{cfg.mode}")
 
 
 def print_summary(result: RunResult) -> None:

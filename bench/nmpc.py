@@ -2,8 +2,8 @@
 
     python -m bench.nmpc [--json OUT] [--duration S] [--reference-duration S] [--skip-dompc]
 
-All four controllers fly the same closed loop: the lead's in-process lockstep board
-(emulator/), the host loop (host/loop.py) and the same dynamic IIFDS reference, so the only
+All four controllers fly the same closed loop (auvhil.runner.run_closed_loop: the in-process
+lockstep board, the host loop of host/loop.py) and the same dynamic IIFDS reference, so the only
 thing that changes is the controller. Per-cycle solve time is the controller's own
 perf_counter measurement of compute(); cycle time is the loop's (reference + controller).
 (c) and (d) solve the same model (the shared vehicle.dynamics function through the same RK4
@@ -22,57 +22,19 @@ from pathlib import Path
 
 import numpy as np
 
-from emulator.lockstep_board import LockstepBoard
+from auvhil.runner import run_closed_loop
 from host.controller_config import ControllerConfig, controller_config_from_scenario
-from host.loop import StopRule, run_loop
-from host.monitor import TimingMonitor
+from host.monitor import percentiles_ms
 from host.nmpc import NmpcController
 from host.reference import iifds_reference_for
-from host.run_metrics import run_metrics
 from vehicle.scenario import load_scenario
-
-
-def simulate(scn, controller, reference, duration_s: float | None = None, settle_s: float = 1.0) -> dict:
-    """One closed-loop run through the lead's loop; returns metrics + timing + the trace."""
-    board = LockstepBoard(scn)
-    limit = getattr(getattr(controller, "cfg", None), "thrust_limit_n", 40.0)
-    monitor = TimingMonitor(board.period_s, limit)
-    dur = scn.run.duration_s if duration_s is None else duration_s
-    stop = StopRule(dur, scn.goal_m, scn.mission.goal_tolerance_m, settle_s)
-    trace = run_loop(board, reference, controller, monitor, stop).arrays()
-    board.close()
-    metrics = run_metrics(trace, scn.obstacles, scn.goal_m, scn.mission.goal_tolerance_m)
-    return {"metrics": metrics, "timing": monitor.report(), "trace": trace}
-
-
-def _percentiles_ms(values) -> dict:
-    v = np.asarray(values, dtype=float) * 1e3
-    if v.size == 0:
-        return {"p50": None, "p99": None, "max": None, "mean": None}
-    return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)),
-            "max": float(np.max(v)), "mean": float(np.mean(v))}
-
-
-class _Timed:
-    """Wraps a controller and keeps every compute()'s own solve time."""
-
-    def __init__(self, inner) -> None:
-        self.inner = inner
-        self.cfg = getattr(inner, "cfg", None)
-        self.solve_s: list[float] = []
-
-    def compute(self, x, window):
-        out = self.inner.compute(x, window)
-        self.solve_s.append(out.solve_time_s)
-        return out
 
 
 def run_case(name: str, scn, controller, cfg: ControllerConfig, duration_s: float, setup_s: float) -> dict:
     ref = iifds_reference_for(scn, cfg.horizon, cfg.prediction_step_s)
-    timed = _Timed(controller)
-    res = simulate(scn, timed, ref, duration_s)
-    m, tm = res["metrics"], res["timing"]
-    solve = np.asarray(timed.solve_s[1:])  # the first call warms caches; report steady state
+    res = run_closed_loop(scn, ref, controller, cfg.thrust_limit_n, duration_s, name)
+    m, tm = res.metrics, res.timing
+    solve = res.samples_s["solve_s"][1:]  # the first call warms caches; report steady state
     return {
         "name": name,
         "setup_s": setup_s,
@@ -85,7 +47,7 @@ def run_case(name: str, scn, controller, cfg: ControllerConfig, duration_s: floa
         "cross_track_rms_m": m["cross_track_m"]["rms"],
         "cross_track_max_m": m["cross_track_m"]["max"],
         "min_clearance_m": m["min_clearance_m"],
-        "solve_ms": _percentiles_ms(solve),
+        "solve_ms": percentiles_ms(solve),
         "cycle_ms": tm["cycle_time_ms"],
         "deadline_misses": tm["deadline_misses"],
         "max_abs_thrust_n": tm["max_abs_thrust_n"],
@@ -271,4 +233,4 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["simulate", "run_case", "ours", "main", "DoMpcController"]
+__all__ = ["run_case", "ours", "main", "DoMpcController"]

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.nmpc import ours, simulate
+from auvhil.runner import run_closed_loop
+from bench.nmpc import ours
 from host.astar import plan_astar
 from host.path_planning import plan_path
 from host.planner_config import configs_from_table
@@ -53,13 +54,13 @@ def track(scn, points, w, duration_s=40.0):
     ref = PathReference(points, cfg.horizon, cfg.prediction_step_s, speed_mps=1.0,
                         initial_speed_mps=scn.mission.initial_speed_mps,
                         goal_tolerance_m=scn.mission.goal_tolerance_m)
-    res = simulate(scn, ctrl, ref, duration_s)
-    pos = res["trace"]["x"][:, 0:3]
+    res = run_closed_loop(scn, ref, ctrl, cfg.thrust_limit_n, duration_s)
+    pos = res.trace["x"][:, 0:3]
     d = distance_to_polyline(pos, points)
     return {"mean_m": float(np.mean(d)), "max_m": float(np.max(d)), "rms_m": float(np.sqrt(np.mean(d ** 2))),
-            "reached_goal": res["metrics"]["reached_goal"], "time_to_goal_s": res["metrics"]["time_to_goal_s"],
-            "max_abs_thrust_n": res["timing"]["max_abs_thrust_n"], "clipped": res["timing"]["clipped_outputs"],
-            "solve_p50_ms": res["timing"]["solve_time_ms"]["p50"]}
+            "reached_goal": res.metrics["reached_goal"], "time_to_goal_s": res.metrics["time_to_goal_s"],
+            "max_abs_thrust_n": res.timing["max_abs_thrust_n"], "clipped": res.timing["clipped_outputs"],
+            "solve_p50_ms": res.timing["solve_time_ms"]["p50"]}
 
 
 def main(argv=None) -> int:

@@ -7,6 +7,7 @@ times the cycle with a monotonic counter; that measures computation, never what 
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field
 
@@ -46,6 +47,18 @@ class StopRule:
 
 def run_loop(board: Board, reference, controller, monitor: TimingMonitor, stop: StopRule) -> Trace:
     """Run cycles until the duration is used up or the goal was reached and held `settle_s`."""
+    # Everything built during set-up (CasADi functions, OSQP workspaces, the scenario) lives for
+    # the whole run: move it out of the collector's reach, so that a full collection in the
+    # middle of the run walks only what the loop allocates (one took ~20 ms, two cycles' worth).
+    gc.collect()
+    gc.freeze()
+    try:
+        return _cycles(board, reference, controller, monitor, stop)
+    finally:
+        gc.unfreeze()
+
+
+def _cycles(board: Board, reference, controller, monitor: TimingMonitor, stop: StopRule) -> Trace:
     trace = Trace()
     reached_at = None
     index = 0

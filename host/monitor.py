@@ -49,6 +49,10 @@ class TimingMonitor:
         self._clipped += int(cycle.clipped)
         self._statuses[cycle.status] += 1
 
+    def samples_s(self) -> dict[str, np.ndarray]:
+        """Every cycle's compute and solve time (s), for benchmarks that want more than percentiles."""
+        return {"compute_s": np.asarray(self._compute), "solve_s": np.asarray(self._solve)}
+
     @property
     def cycles(self) -> int:
         return len(self._compute)
@@ -60,8 +64,8 @@ class TimingMonitor:
         return {
             "cycles": self.cycles,
             "period_ms": self.period_s * 1e3,
-            "cycle_time_ms": _percentiles(compute),
-            "solve_time_ms": _percentiles(np.asarray(self._solve)),
+            "cycle_time_ms": percentiles_ms(compute),
+            "solve_time_ms": percentiles_ms(np.asarray(self._solve)),
             "deadline_misses": deadline_misses,
             "deadline_miss_ratio": deadline_misses / self.cycles if self.cycles else 0.0,
             "thrust_limit_n": self.thrust_limit_n,
@@ -73,7 +77,9 @@ class TimingMonitor:
         }
 
 
-def _percentiles(samples_s: np.ndarray) -> dict:
+def percentiles_ms(samples_s) -> dict:
+    """p50, p99, max and mean in milliseconds of samples in seconds."""
+    samples_s = np.asarray(samples_s, dtype=float)
     if samples_s.size == 0:
         return {"p50": 0.0, "p99": 0.0, "max": 0.0, "mean": 0.0}
     ms = samples_s * 1e3

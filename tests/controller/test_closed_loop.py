@@ -4,21 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.nmpc import ours, simulate
-from host.reference import iifds_reference_for
-from vehicle.scenario import load_scenario
+from auvhil.runner import simulate
 
 
 def test_pool_closed_loop_reaches_the_goal_without_collision():
-    scn = load_scenario("pool")
-    ctrl, cfg, _ = ours(scn, "rti")
-    ref = iifds_reference_for(scn, cfg.horizon, cfg.prediction_step_s)
-    res = simulate(scn, ctrl, ref)
-    m, tm = res["metrics"], res["timing"]
+    res = simulate("pool", mode="rti")
+    m, tm = res.metrics, res.timing
     assert m["reached_goal"], m
     assert m["min_clearance_m"] > 0.05, m["min_clearance_m"]          # vehicle centre to sphere surface
     assert m["reference_error_m"]["rms"] <= 0.015, m["reference_error_m"]
     assert m["cross_track_m"]["rms"] <= 0.015, m["cross_track_m"]
     assert tm["limit_violations"] == 0 and tm["max_abs_thrust_n"] <= 40.0 + 1e-9
     assert tm["solver_failures"] == 0, tm["statuses"]
-    assert np.all(np.isfinite(res["trace"]["x"]))
+    assert np.all(np.isfinite(res.trace["x"]))
