@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 import types
 import typing
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -20,6 +22,22 @@ T = TypeVar("T")
 
 class ConfigError(ValueError):
     """A scenario or parameter file that cannot be used; the message says where and why."""
+
+
+def read_toml(path: Path, kind: str, sections: set[str]) -> dict[str, Any]:
+    """A TOML document whose top-level keys are all in `sections`, or a ConfigError saying why not."""
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: {kind} file not found") from exc
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the {kind} file ({exc.strerror or exc})") from exc
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{path}: not a valid TOML file ({exc})") from exc
+    unknown = sorted(set(doc) - sections)
+    if unknown:
+        raise ConfigError(f"{path}: unknown section(s) {', '.join(unknown)}; valid: {', '.join(sorted(sections))}")
+    return doc
 
 
 def setting(default: Any, doc: str, *, min: float | None = None, max: float | None = None,

@@ -8,14 +8,13 @@ Hydrodynamic derivatives are stored as the positive magnitudes that enter M_A an
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
-from vehicle.config import ConfigError, from_mapping, setting
+from vehicle.config import ConfigError, from_mapping, read_toml, setting
 
 GRAVITY_MPS2 = 9.81
 Vec3 = tuple[float, float, float]
@@ -116,16 +115,7 @@ class VehicleParams:
 
 def load_vehicle(path: str | Path) -> VehicleParams:
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{path}: vehicle parameter file not found") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from exc
-    allowed = {"name", "rigid_body", "hydrodynamics", "thruster_model", "thrusters"}
-    unknown = sorted(set(doc) - allowed)
-    if unknown:
-        raise ConfigError(f"{path}: unknown section(s) {', '.join(unknown)}; valid: {', '.join(sorted(allowed))}")
+    doc = read_toml(path, "vehicle parameter", {"name", "rigid_body", "hydrodynamics", "thruster_model", "thrusters"})
     raw_thrusters = doc.get("thrusters", [])
     if not isinstance(raw_thrusters, list) or not raw_thrusters:
         raise ConfigError(f"{path} [[thrusters]]: at least one thruster is required")

@@ -11,7 +11,6 @@ Every error names the file, the key and the bad value.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from vehicle import obstacles as ob
-from vehicle.config import ConfigError, from_mapping, setting
+from vehicle.config import ConfigError, from_mapping, read_toml, setting
 from vehicle.params import VehicleParams, load_vehicle
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -198,15 +197,7 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     path = resolve_scenario_path(name_or_path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{path}: scenario file not found") from exc
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: not a valid TOML file ({exc})") from exc
-    unknown = sorted(set(doc) - _SECTIONS)
-    if unknown:
-        raise ConfigError(f"{path}: unknown section(s) {', '.join(unknown)}; valid: {', '.join(sorted(_SECTIONS))}")
+    doc = read_toml(path, "scenario", _SECTIONS)
 
     run = from_mapping(RunSettings, doc.get("run"), f"{path} [run]")
     mission = from_mapping(Mission, doc.get("mission"), f"{path} [mission]")
