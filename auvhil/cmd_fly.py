@@ -14,15 +14,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from auvhil.runner import fly_scripted, print_summary, write_outputs
+    import sys
+
+    from auvhil.runner import fly_scripted, print_summary, writable_dir, write_outputs
     from vehicle.config import ConfigError
 
     try:
+        out = writable_dir(args.out) if args.out else None
         result = fly_scripted(args.scenario, args.thrust_limit)
     except ConfigError as exc:
-        print(f"error: {exc}")
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     print_summary(result)
-    if args.out:
-        write_outputs(result, args.out)
+    if out:
+        for path in write_outputs(result, out):
+            print(f"wrote {path}")
     return 0

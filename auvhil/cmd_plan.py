@@ -50,6 +50,9 @@ def _parse_params(items: list[str], what: str) -> dict:
     return out
 
 
+_PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+
+
 def _parse_goal(text: str):
     import numpy as np
 
@@ -73,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     from host.planner_config import configs_from_table
     from vehicle.config import ConfigError
     from vehicle.obstacles import snapshot
-    from vehicle.scenario import load_scenario
+    from vehicle.scenario import check_waypoint, fmt_point, load_scenario
 
     try:
         scn = load_scenario(args.scenario)
@@ -85,8 +88,14 @@ def run(args: argparse.Namespace) -> int:
             table["astar"] = astar_table
         cfg, astar_cfg = configs_from_table(table, f"{scn.path} [planner]")
         goals = (_parse_goal(args.goal),) if args.goal else scn.goals_m
+        if args.goal:
+            check_waypoint(goals[0], scn.tank, scn.obstacles, "--goal")
+            if np.linalg.norm(goals[0] - scn.start_m) < cfg.goal_tolerance_m:
+                raise ValueError(f"--goal {args.goal}: already at the start {fmt_point(scn.start_m)}")
         if args.repeats < 1:
             raise ValueError("--repeats must be >= 1")
+        if args.plot and Path(args.plot).suffix.lower() not in _PLOT_SUFFIXES:
+            raise ValueError(f"--plot {args.plot}: expected a file name ending in {', '.join(_PLOT_SUFFIXES)}")
     except (ConfigError, ValueError, OSError) as exc:
         print(f"auvhil plan: {exc}", file=sys.stderr)
         return 2

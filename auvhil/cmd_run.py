@@ -18,15 +18,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from auvhil.runner import print_summary, simulate, write_outputs
+    import sys
+
+    from auvhil.runner import print_summary, simulate, writable_dir, write_outputs
     from vehicle.config import ConfigError
 
     try:
+        out = writable_dir(args.out)
         result = simulate(args.scenario)
     except ConfigError as exc:
-        print(f"error: {exc}")
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     print_summary(result)
-    for path in write_outputs(result, args.out):
+    for path in write_outputs(result, out):
         print(f"wrote {path}")
     return 0 if result.metrics["reached_goal"] else 1

@@ -15,8 +15,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     from vehicle.config import ConfigError
-    from vehicle.scenario import SCENARIO_DIR, load_scenario
+    from vehicle.scenario import SCENARIO_DIR, fmt_point, load_scenario
 
     if args.action == "list":
         for path in sorted(SCENARIO_DIR.glob("*.toml")):
@@ -30,10 +32,10 @@ def run(args: argparse.Namespace) -> int:
         scn = load_scenario(args.scenario)
         _check_host_sections(scn)
     except ConfigError as exc:
-        print(f"error: {exc}")
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"{scn.path}: ok")
-    print(f"  start {tuple(scn.start_m)}, goals {[tuple(g) for g in scn.goals_m]}")
+    print(f"  start {fmt_point(scn.start_m)}, goals {', '.join(fmt_point(g) for g in scn.goals_m)}")
     print(f"  {len(scn.obstacles)} obstacles ({sum(o.is_moving for o in scn.obstacles)} moving), "
           f"tank {None if scn.tank is None else (scn.tank.min_m, scn.tank.max_m)}")
     print(f"  plant {scn.plant_vehicle.name}; controller model {scn.controller_vehicle.name}")

@@ -19,24 +19,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import json
-    from pathlib import Path
+    import sys
 
-    from auvhil.runner import print_summary, simulate, write_outputs
+    from auvhil.runner import print_summary, simulate, writable_dir, writable_file, write_outputs
     from vehicle.config import ConfigError
 
-    if args.duration is not None and not args.duration > 0:
-        print(f"error: --duration must be positive, got {args.duration}")
-        return 2
     try:
+        json_path = writable_file(args.json) if args.json else None
+        plot_dir = writable_dir(args.plot) if args.plot else None
         result = simulate(args.scenario, args.mode, args.duration, args.variant)
     except ConfigError as exc:
-        print(f"error: {exc}")
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     print_summary(result)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result.summary(), indent=2) + "\n")
-    if args.plot:
-        for path in write_outputs(result, args.plot):
+    if json_path:
+        json_path.write_text(json.dumps(result.summary(), indent=2) + "\n")
+    if plot_dir:
+        for path in write_outputs(result, plot_dir):
             print(f"wrote {path}")
     return 0 if result.metrics["reached_goal"] else 1

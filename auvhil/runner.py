@@ -7,6 +7,7 @@ the emulated board through the same `Board` interface as a serial or CAN board.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,7 +17,38 @@ from emulator.lockstep_board import LockstepBoard
 from host.loop import StopRule, run_loop
 from host.monitor import TimingMonitor
 from host.run_metrics import run_metrics
+from vehicle.config import ConfigError
 from vehicle.scenario import Scenario, load_scenario
+
+
+MAX_DURATION_S = 3600.0
+
+
+def check_duration(duration_s: float, period_s: float) -> None:
+    """A run covers at least one control period and at most an hour of simulated time."""
+    if not (period_s <= duration_s <= MAX_DURATION_S):
+        raise ConfigError(f"duration {duration_s!r} s: must be between one control period ({period_s:g} s) "
+                          f"and {MAX_DURATION_S:g} s")
+
+
+def writable_dir(path: str | Path) -> Path:
+    """Create the output directory now, before a run whose results would be lost if it failed."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot use as an output directory ({exc.strerror or exc})") from exc
+    if not out.is_dir():
+        raise ConfigError(f"{out}: cannot use as an output directory (not a directory)")
+    return out
+
+
+def writable_file(path: str | Path) -> Path:
+    out = Path(path)
+    writable_dir(out.parent)
+    if out.is_dir():
+        raise ConfigError(f"{out}: is a directory, expected a file name")
+    return out
 
 
 @dataclass
@@ -37,18 +69,22 @@ def run_closed_loop(scenario: Scenario, reference, controller, thrust_limit_n: f
                     duration_s: float | None = None, mode: str = "nmpc", settle_s: float = 1.0) -> RunResult:
     """Any reference and controller, through host.loop, against the lockstep emulated board."""
     board = LockstepBoard(scenario)
-    monitor = TimingMonitor(board.period_s, thrust_limit_n)
     duration = scenario.duration_s if duration_s is None else duration_s
+    check_duration(duration, board.period_s)
+    monitor = TimingMonitor(board.period_s, thrust_limit_n)
     stop = StopRule(duration, scenario.goal_m, scenario.mission.goal_tolerance_m, settle_s)
     trace = run_loop(board, reference, controller, monitor, stop).arrays()
     board.close()
     metrics = run_metrics(trace, scenario.obstacles, scenario.goal_m, scenario.mission.goal_tolerance_m)
+    metrics["plant_saturated_outputs"] = board.saturated_outputs
     return RunResult(scenario, mode, trace, metrics, monitor.report(), monitor.samples_s(), thrust_limit_n)
 
 
 def fly_scripted(scenario_name: str, thrust_limit_n: float = 40.0) -> RunResult:
     from host.scripted import HereReference, ScriptedThrust
 
+    if not (math.isfinite(thrust_limit_n) and thrust_limit_n > 0):
+        raise ConfigError(f"thrust limit {thrust_limit_n!r} N: must be a positive number")
     scenario = load_scenario(scenario_name)
     controller = ScriptedThrust(scenario.controller_vehicle.allocation, thrust_limit_n)
     return run_closed_loop(scenario, HereReference(), controller, thrust_limit_n, controller.duration_s,
@@ -75,6 +111,7 @@ def print_summary(result: RunResult) -> None:
     m, tm = result.metrics, result.timing
     lines = [
         f"scenario          {result.scenario.name} ({result.mode})",
+        f"stopped           {m['stop_reason']}",
         f"reached goal      {m['reached_goal']}"
         + (f" at t = {m['time_to_goal_s']:.2f} s" if m["time_to_goal_s"] is not None else "")
         + f"; final distance {m['final_distance_to_goal_m']:.3f} m",
@@ -90,6 +127,7 @@ def print_summary(result: RunResult) -> None:
         f"deadline misses   {tm['deadline_misses']} (cycles over {tm['period_ms']:.1f} ms)",
         f"thrust            max |f| {tm['max_abs_thrust_n']:.2f} N, limit {tm['thrust_limit_n']:.0f} N, "
         f"violations {tm['limit_violations']}, clipped outputs {tm['clipped_outputs']}",
+        f"plant saturation  {m['plant_saturated_outputs']} commands beyond the thrusters' range",
         f"solver failures   {tm['solver_failures']}  statuses {tm['statuses']}",
     ]
     print("\n".join(lines))
@@ -98,8 +136,7 @@ def print_summary(result: RunResult) -> None:
 def write_outputs(result: RunResult, out_dir: str | Path, plots: bool = True) -> list[Path]:
     from auvhil.plots import plot_run
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = writable_dir(out_dir)
     (out / "summary.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
     np.savez_compressed(out / "trace.npz", **result.trace)
     files = [out / "summary.json", out / "trace.npz"]

@@ -42,6 +42,11 @@ class Plant:
         self._hi = tm.max_forward_n
         self._lag = 1.0 if tm.time_constant_s == 0 else 1.0 - math.exp(-period_s / tm.time_constant_s)
 
+    @property
+    def thrust_range_n(self) -> tuple[float, float]:
+        """What one thruster can give: (largest reverse as a negative number, largest forward)."""
+        return self._lo, self._hi
+
     def initial(self, x0: np.ndarray, t_s: float = 0.0) -> PlantState:
         return PlantState(t_s, np.asarray(x0, dtype=float).copy(), np.zeros(self.params.n_thrusters))
 

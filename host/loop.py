@@ -26,14 +26,17 @@ class Trace:
     reference_m: list[np.ndarray] = field(default_factory=list)
     thrust_n: list[np.ndarray] = field(default_factory=list)
     status: list[str] = field(default_factory=list)
+    stop_reason: str = ""
 
     def arrays(self) -> dict[str, np.ndarray]:
+        n_thrusters = len(self.thrust_n[0]) if self.thrust_n else 0
         return {
-            "time_s": np.asarray(self.time_s),
-            "x": np.asarray(self.x).reshape(-1, 12),
-            "reference_m": np.asarray(self.reference_m).reshape(-1, 3),
-            "thrust_n": np.asarray(self.thrust_n).reshape(len(self.thrust_n), -1),
-            "status": np.asarray(self.status),
+            "time_s": np.asarray(self.time_s, dtype=float),
+            "x": np.asarray(self.x, dtype=float).reshape(-1, 12),
+            "reference_m": np.asarray(self.reference_m, dtype=float).reshape(-1, 3),
+            "thrust_n": np.asarray(self.thrust_n, dtype=float).reshape(-1, n_thrusters),
+            "status": np.asarray(self.status, dtype=str),
+            "stop_reason": np.asarray(self.stop_reason),
         }
 
 
@@ -46,7 +49,9 @@ class StopRule:
 
 
 def run_loop(board: Board, reference, controller, monitor: TimingMonitor, stop: StopRule) -> Trace:
-    """Run cycles until the duration is used up or the goal was reached and held `settle_s`."""
+    """Run cycles until the duration is used up, the goal was reached and held `settle_s`, or
+    the board reports a state that is not finite (a diverged plant or a broken link): the
+    trace's stop_reason says which."""
     # Everything built during set-up (CasADi functions, OSQP workspaces, the scenario) lives for
     # the whole run: move it out of the collector's reach, so that a full collection in the
     # middle of the run walks only what the loop allocates (one took ~20 ms, two cycles' worth).
@@ -65,8 +70,13 @@ def _cycles(board: Board, reference, controller, monitor: TimingMonitor, stop: S
     while True:
         state = board.read()
         if state.time_s >= stop.duration_s - 1e-9:
+            trace.stop_reason = "duration"
             break
         if reached_at is not None and state.time_s - reached_at >= stop.settle_s:
+            trace.stop_reason = "goal"
+            break
+        if not np.all(np.isfinite(state.x)):
+            trace.stop_reason = f"state not finite at t = {state.time_s:.2f} s"
             break
         started = time.perf_counter()
         window = reference.update(state.time_s, state.x, state.obstacles)

@@ -66,4 +66,5 @@ def run_metrics(trace: dict, obstacles, goal_m: np.ndarray, goal_tolerance_m: fl
         "cross_track_m": _stats(cross),
         "reference_error_m": _stats(ref_err),
         "state_finite": finite,
+        "stop_reason": str(trace.get("stop_reason", "")),
     }

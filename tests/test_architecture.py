@@ -27,6 +27,10 @@ def imported_packages(path: Path) -> set[str]:
     return names
 
 
+def test_the_import_check_sees_imports():
+    assert imported_packages(ROOT / "host" / "loop.py") >= {"host", "numpy"}
+
+
 @pytest.mark.parametrize("package", sorted(FORBIDDEN))
 def test_dependencies_point_one_way(package):
     bad = []
@@ -37,13 +41,35 @@ def test_dependencies_point_one_way(package):
     assert not bad, "\n".join(bad)
 
 
+WALL_CLOCK = {("time", "time"), ("time", "time_ns"), ("datetime", "now"), ("datetime", "utcnow"),
+              ("datetime", "today"), ("date", "today")}
+
+
+def wall_clock_reads(source: str) -> list[tuple[int, str]]:
+    """time.time(), datetime.now() and the like, however they were imported."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom) and node.module in {"time", "datetime"}:
+            found += [(node.lineno, f"from {node.module} import {a.name}") for a in node.names
+                      if (node.module, a.name) in WALL_CLOCK]
+        elif isinstance(node, ast.Attribute) and isinstance(node.value, (ast.Name, ast.Attribute)):
+            owner = node.value.id if isinstance(node.value, ast.Name) else node.value.attr
+            if (owner, node.attr) in WALL_CLOCK:
+                found.append((node.lineno, f"{owner}.{node.attr}"))
+    return found
+
+
+def test_the_wall_clock_check_catches_every_spelling():
+    samples = ["import time\ntime.time()", "from time import time", "import datetime\ndatetime.datetime.now()",
+               "from datetime import datetime\ndatetime.now()", "import time\ntime.time_ns()"]
+    assert all(wall_clock_reads(s) for s in samples)
+    assert not wall_clock_reads("import time\ntime.perf_counter()\ntime.monotonic_ns()")
+
+
 @pytest.mark.parametrize("package", sorted(FORBIDDEN))
 def test_no_wall_clock_reads(package):
     """Time comes from the board (lockstep) or is measured with perf_counter, never read."""
-    bad = []
-    for path in sorted((ROOT / package).rglob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Attribute) and node.attr in {"time", "now", "utcnow"} and \
-                    isinstance(node.value, ast.Name) and node.value.id in {"time", "datetime"}:
-                bad.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.value.id}.{node.attr}")
+    bad = [f"{path.relative_to(ROOT)}:{line} {what}"
+           for path in sorted((ROOT / package).rglob("*.py"))
+           for line, what in wall_clock_reads(path.read_text())]
     assert not bad, "\n".join(bad)

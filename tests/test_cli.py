@@ -39,10 +39,31 @@ def test_scenario_check_rejects_nonsense_with_the_key(tmp_path, capsys):
     vehicle = SCENARIO_DIR / "vehicles" / "bluerov2_heavy.toml"
     bad.write_text(f'[vehicle]\nplant = "{vehicle}"\n[mission]\ngoal_m = [1, 2, 3]\n[controller]\nhorizon = -3\n')
     assert main(["scenario", "check", str(bad)]) == 2
-    out = capsys.readouterr().out
-    assert "horizon = -3" in out and str(bad) in out
+    err = capsys.readouterr().err
+    assert "horizon = -3" in err and str(bad) in err
 
 
 def test_sim_rejects_a_missing_scenario(capsys):
     assert main(["sim", "--scenario", "no-such-scenario"]) == 2
-    assert "not found" in capsys.readouterr().out
+    assert "not found" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["sim", "--duration", "inf"], "must be between one control period"),
+    (["sim", "--duration", "1e-9"], "must be between one control period"),
+    (["fly", "--thrust-limit", "nan"], "must be a positive number"),
+    (["fly", "--thrust-limit", "-5"], "must be a positive number"),
+])
+def test_run_commands_refuse_nonsense_numbers(args, message, capsys):
+    assert main(args) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_output_paths_are_checked_before_the_run(tmp_path, capsys):
+    a_file = tmp_path / "afile"
+    a_file.write_text("x")
+    assert main(["sim", "--duration", "0.05", "--plot", str(a_file / "sub")]) == 2
+    assert "cannot use as an output directory" in capsys.readouterr().err
+    assert main(["sim", "--duration", "0.05", "--json", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    assert main(["fly", "--out", str(a_file)]) == 2

@@ -30,7 +30,7 @@ class ThrusterSpec:
     def __post_init__(self) -> None:
         n = float(np.linalg.norm(self.direction))
         if abs(n - 1.0) > 1e-3:
-            raise ConfigError(f"thruster {self.name}: direction {self.direction} is not a unit vector (|d| = {n:.4f})")
+            raise ValueError(f"direction {list(self.direction)} is not a unit vector (|d| = {n:.4f})")
 
 
 @dataclass(frozen=True)
@@ -131,4 +131,11 @@ def load_vehicle(path: str | Path) -> VehicleParams:
     )
     if np.linalg.matrix_rank(params.allocation) < 6:
         raise ConfigError(f"{path} [[thrusters]]: the layout cannot produce every wrench (allocation rank < 6)")
+    # M = M_RB + M_A must be symmetric positive definite (kinetic energy > 0 for any motion),
+    # or eq. (5) cannot be solved for nu_dot.
+    try:
+        np.linalg.cholesky(params.mass_matrix)
+    except np.linalg.LinAlgError as exc:
+        raise ConfigError(f"{path} [rigid_body]/[hydrodynamics]: the mass matrix M_RB + M_A is not positive "
+                          f"definite (check mass_kg, inertia_kgm2, cg_m and added_mass)") from exc
     return params

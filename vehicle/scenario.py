@@ -132,7 +132,6 @@ class Scenario:
     controller_vehicle: VehicleParams
     planner: dict[str, Any]
     controller: dict[str, Any]
-    board: dict[str, Any]
 
     @property
     def goal_m(self) -> np.ndarray:
@@ -184,7 +183,26 @@ def _merge_variant(table: dict[str, Any], variant: str | None, path: Path, secti
 
 
 _SECTIONS = {"name", "description", "run", "vehicle", "mission", "tank", "environment", "obstacles",
-             "planner", "controller", "board"}
+             "planner", "controller"}
+
+
+def fmt_point(point) -> str:
+    """(8, 2, 0.5) rather than numpy's (np.float64(8.0), ...), for messages."""
+    return "(" + ", ".join(f"{float(v):g}" for v in point) + ")"
+
+
+def check_waypoint(point, tank: Tank | None, obstacles: tuple[ob.Obstacle, ...], where: str) -> None:
+    """A start or goal must lie in the tank and outside every obstacle at t = 0."""
+    point = np.asarray(point, dtype=float)
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise ConfigError(f"{where} = {point.tolist()}: expected three finite coordinates")
+    if tank is not None and not tank.contains(point):
+        raise ConfigError(f"{where} = {fmt_point(point)}: outside the tank {fmt_point(tank.min_m)}..{fmt_point(tank.max_m)}")
+    if obstacles:
+        distance = ob.surface_distance(point, ob.snapshot(obstacles, 0.0))
+        k = int(np.argmin(distance))
+        if distance[k] <= 0:
+            raise ConfigError(f"{where} = {fmt_point(point)}: inside {obstacles[k].name} at t = 0")
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
@@ -204,11 +222,6 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     start = np.asarray(mission.start_m, dtype=float)
     goals = _goals(mission, start, path)
     tank = from_mapping(Tank, doc["tank"], f"{path} [tank]") if "tank" in doc else None
-    if tank is not None:
-        for label, point in [("start_m", start)] + [(f"goal {i + 1}", g) for i, g in enumerate(goals)]:
-            if not tank.contains(point):
-                raise ConfigError(f"{path} [mission] {label} = {tuple(point)}: outside the tank "
-                                  f"{tank.min_m}..{tank.max_m}")
     environment = from_mapping(Environment, doc.get("environment"), f"{path} [environment]")
 
     raw_obstacles = doc.get("obstacles", [])
@@ -217,22 +230,30 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     obstacles = []
     for i, entry in enumerate(raw_obstacles):
         where = f"{path} [[obstacles]] #{i + 1}"
-        obstacles.append(from_mapping(ObstacleEntry, entry, where).build(i, tank, where))
+        obstacle = from_mapping(ObstacleEntry, entry, where).build(i, tank, where)
+        if tank is not None and not tank.contains(obstacle.start_m):
+            raise ConfigError(f"{where} center_m = {fmt_point(obstacle.start_m)}: outside the tank "
+                              f"{fmt_point(tank.min_m)}..{fmt_point(tank.max_m)}")
+        obstacles.append(obstacle)
     obstacles = tuple(obstacles)
-    snap0 = ob.snapshot(obstacles, 0.0)
     for label, point in [("start_m", start)] + [(f"goal {i + 1}", g) for i, g in enumerate(goals)]:
-        if snap0.count and np.min(ob.surface_distance(point, snap0)) <= 0:
-            k = int(np.argmin(ob.surface_distance(point, snap0)))
-            raise ConfigError(f"{path} [mission] {label} = {tuple(point)}: inside {obstacles[k].name} at t = 0")
+        check_waypoint(point, tank, obstacles, f"{path} [mission] {label}")
 
     vehicle = doc.get("vehicle", {})
     if not isinstance(vehicle, dict) or set(vehicle) - {"plant", "controller"}:
         raise ConfigError(f"{path} [vehicle]: expected keys plant and controller (parameter file paths)")
     plant_file = _relative(path, vehicle.get("plant", "vehicles/bluerov2_heavy.toml"))
     controller_file = _relative(path, vehicle.get("controller", str(plant_file)))
-    for section in ("planner", "controller", "board"):
-        if not isinstance(doc.get(section, {}), dict):
+    for section in ("planner", "controller"):
+        table = doc.get(section, {})
+        if not isinstance(table, dict):
             raise ConfigError(f"{path} [{section}]: expected a table")
+        variants = table.get("variants", {})
+        if not isinstance(variants, dict) or not all(isinstance(v, dict) for v in variants.values()):
+            raise ConfigError(f"{path} [{section}.variants]: expected tables [{section}.variants.NAME]")
+    for key in ("name", "description"):
+        if not isinstance(doc.get(key, ""), str):
+            raise ConfigError(f"{path} {key} = {doc[key]!r}: expected a string")
 
     return Scenario(
         name=str(doc.get("name", path.stem)),
@@ -249,7 +270,6 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         controller_vehicle=load_vehicle(controller_file),
         planner=dict(doc.get("planner", {})),
         controller=dict(doc.get("controller", {})),
-        board=dict(doc.get("board", {})),
     )
 
 
@@ -264,7 +284,7 @@ def _goals(mission: Mission, start: np.ndarray, path: Path) -> tuple[np.ndarray,
     goals = (first,) + tuple(np.asarray(extra[i:i + 3], float) for i in range(0, len(extra), 3))
     for i, g in enumerate(goals):
         if np.linalg.norm(g - start) < mission.goal_tolerance_m:
-            raise ConfigError(f"{path} [mission] goal {i + 1} = {tuple(g)}: already at the start")
+            raise ConfigError(f"{path} [mission] goal {i + 1} = {fmt_point(g)}: already at the start")
     return goals
 
 

@@ -39,3 +39,45 @@ def test_scripted_flight_through_the_loop():
     x = result.trace["x"]
     assert x[-1, 0] - x[0, 0] > 2.0  # the surge segments moved it forward
     assert np.all(np.isfinite(x))
+
+
+class _Board:
+    """A board whose state turns NaN after a few periods (a diverged plant or a broken link)."""
+
+    def __init__(self, bad_after: int):
+        self.t, self.bad_after = 0.0, bad_after
+
+    def read(self):
+        from vehicle.obstacles import ObstacleSnapshot
+        from vehicle.telemetry import BoardState
+
+        x = np.zeros(12) if self.t < self.bad_after * 0.01 - 1e-9 else np.full(12, np.nan)
+        return BoardState(self.t, x, ObstacleSnapshot.empty())
+
+    def write(self, thrust_n):
+        self.t += 0.01
+
+    def close(self):
+        pass
+
+
+def test_loop_stops_on_a_non_finite_state_and_says_so():
+    from host.loop import StopRule, run_loop
+    from host.scripted import HereReference, ScriptedThrust
+    from vehicle.scenario import load_scenario
+
+    ctrl = ScriptedThrust(load_scenario("pool").controller_vehicle.allocation, 40.0)
+    trace = run_loop(_Board(bad_after=5), HereReference(), ctrl, TimingMonitor(0.01, 40.0),
+                     StopRule(10.0, np.ones(3), 0.1))
+    assert len(trace.time_s) == 5
+    assert trace.stop_reason == "state not finite at t = 0.05 s"
+
+
+def test_board_counts_commands_beyond_the_thrusters_range():
+    from emulator.lockstep_board import LockstepBoard
+    from vehicle.scenario import load_scenario
+
+    board = LockstepBoard(load_scenario("pool"))
+    board.write(np.array([-40.0, 40.0, 0, 0, 0, 0, 0, 60.0]))  # T200: -39.9 .. +51.5 N
+    assert board.saturated_outputs == 2
+    assert board.state.thrust_n[0] == pytest.approx(-39.9, abs=0.05)

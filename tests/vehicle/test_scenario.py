@@ -62,11 +62,46 @@ def test_truncated_and_missing_files(tmp_path):
         load_scenario(tmp_path / "missing.toml")
 
 
-def test_vehicle_file_errors_name_the_vehicle_file(tmp_path):
+VEHICLE = (SCENARIO_DIR / "vehicles" / "bluerov2_heavy.toml").read_text()
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("mass_kg = 11.5", "mass_kg = 0", r"\[rigid_body\] mass_kg = 0.0: must be > 0"),
+    ("inertia_kgm2 = [0.16, 0.16, 0.16]", "inertia_kgm2 = [0.0, 0.0, 0.0]",
+     r"\[rigid_body\]/\[hydrodynamics\]: the mass matrix .* not positive definite"),
+    ("direction = [0.0, 0.0, 1.0]", "direction = [0.0, 0.0, 0.0]",
+     r"\[\[thrusters\]\] #5: direction \[0.0, 0.0, 0.0\] is not a unit vector"),
+    ("[[thrusters]]", "[[thrustersx]]", r"unknown section\(s\) thrustersx"),
+])
+def test_vehicle_file_errors_name_the_vehicle_file(tmp_path, old, new, message):
     path = write(tmp_path, POOL)
-    (tmp_path / "vehicles" / "bluerov2_heavy.toml").write_text("[rigid_body]\nmass_kg = 0\n")
-    with pytest.raises(ConfigError, match=r"bluerov2_heavy.toml \[\[thrusters\]\]"):
+    assert old in VEHICLE
+    (tmp_path / "vehicles" / "bluerov2_heavy.toml").write_text(VEHICLE.replace(old, new, 1))
+    if "inertia" in old:  # zero inertia alone is held up by the added inertia: remove both
+        text = (tmp_path / "vehicles" / "bluerov2_heavy.toml").read_text()
+        text = text.replace("5.5, 12.7, 14.57, 0.12, 0.12, 0.12", "5.5, 12.7, 14.57, 0.0, 0.0, 0.0")
+        (tmp_path / "vehicles" / "bluerov2_heavy.toml").write_text(text)
+    with pytest.raises(ConfigError, match=message) as info:
         load_scenario(path)
+    assert "bluerov2_heavy.toml" in str(info.value)
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("\n[planner.variants]\nfast = 5\n", r"\[planner.variants\]: expected tables"),
+    ("\n[[obstacles]]\ncenter_m = [50.0, 50.0, 50.0]\nradius_m = 0.25\n",
+     r"\[\[obstacles\]\] #7 center_m = \(50, 50, 50\): outside the tank"),
+    ("\n[board]\nwatchdog_ms = -5\n", r"unknown section\(s\) board"),
+])
+def test_more_nonsense_is_refused(tmp_path, extra, message):
+    text = POOL + extra if not extra.startswith("\n[planner.variants]") else \
+        POOL.replace("[controller]", extra.strip() + "\n\n[controller]", 1)
+    with pytest.raises(ConfigError, match=message):
+        load_scenario(write(tmp_path, text))
+
+
+def test_name_must_be_a_string(tmp_path):
+    with pytest.raises(ConfigError, match=r"name = \[1, 2\]: expected a string"):
+        load_scenario(write(tmp_path, POOL.replace('name = "pool"', "name = [1, 2]", 1)))
 
 
 def test_unknown_variant_lists_known_ones():
