@@ -131,6 +131,10 @@ def load_vehicle(path: str | Path) -> VehicleParams:
     )
     if np.linalg.matrix_rank(params.allocation) < 6:
         raise ConfigError(f"{path} [[thrusters]]: the layout cannot produce every wrench (allocation rank < 6)")
+    net = params.rigid_body.buoyancy_n - params.weight_n
+    if abs(net) > params.weight_n:
+        raise ConfigError(f"{path} [rigid_body] buoyancy_n = {params.rigid_body.buoyancy_n:g}: the net buoyancy "
+                          f"{net:g} N exceeds the weight {params.weight_n:g} N; this is not a vehicle to fly")
     # M = M_RB + M_A must be symmetric positive definite (kinetic energy > 0 for any motion),
     # or eq. (5) cannot be solved for nu_dot.
     try:

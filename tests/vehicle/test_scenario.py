@@ -72,6 +72,7 @@ VEHICLE = (SCENARIO_DIR / "vehicles" / "bluerov2_heavy.toml").read_text()
     ("direction = [0.0, 0.0, 1.0]", "direction = [0.0, 0.0, 0.0]",
      r"\[\[thrusters\]\] #5: direction \[0.0, 0.0, 0.0\] is not a unit vector"),
     ("[[thrusters]]", "[[thrustersx]]", r"unknown section\(s\) thrustersx"),
+    ("buoyancy_n = 114.8", "buoyancy_n = 1e9", r"buoyancy_n = 1e\+09: the net buoyancy"),
 ])
 def test_vehicle_file_errors_name_the_vehicle_file(tmp_path, old, new, message):
     path = write(tmp_path, POOL)
