@@ -231,6 +231,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--json", type=Path, help="write the results here")
     args = parser.parse_args(argv)
+    if args.json:
+        try:  # fail before the long run, not after it
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            print(f"error: cannot create {args.json.parent}: {error.strerror or error}", file=sys.stderr)
+            return 1
 
     started = time.perf_counter()
     result = {"fuzz": fuzz(args.frames, args.repeats, args.seed),
@@ -250,8 +256,11 @@ def main(argv: list[str] | None = None) -> int:
           f"ratio {versus['ratio_frames_per_s']:.2f}")
     print(f"wall:    {result['wall_seconds']:.1f} s")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        try:
+            args.json.write_text(json.dumps(result, indent=2) + "\n")
+        except OSError as error:
+            print(f"error: cannot write {args.json}: {error.strerror or error}", file=sys.stderr)
+            return 1
     if mutated["escaped_exception"] is not None:
         print(f"FAIL: exception escaped the decoder: {mutated['escaped_exception']}", file=sys.stderr)
         return 1

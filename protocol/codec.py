@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import numbers
 import struct
 from typing import Any
 
@@ -26,21 +27,32 @@ class FieldRangeError(ValueError):
     """A field value does not fit its wire type (or is not a member of its enum)."""
 
 
+def _show(value: Any) -> str:
+    """A value for an error message: numpy scalars as the plain number, not np.float64(1.5)."""
+    if type(value).__module__ == "numpy" and hasattr(value, "item"):
+        try:
+            value = value.item()
+        except (TypeError, ValueError):  # an array of more than one element
+            pass
+    return repr(value)
+
+
 def to_raw(field: spec.Field, value: Any) -> int:
     if field.scale is None:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise FieldRangeError(f"{field.name}: expected an integer, got {value!r}")
+        # numbers.Integral admits numpy integers; bool (and numpy.bool_) are not counts.
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise FieldRangeError(f"{field.name}: expected an integer, got {_show(value)}")
         raw = int(value)
     else:
         scaled = float(value) / field.scale
         if not math.isfinite(scaled):
-            raise FieldRangeError(f"{field.name}: {value!r} is not finite")
+            raise FieldRangeError(f"{field.name}: {_show(value)} is not finite")
         raw = int(math.floor(abs(scaled) + 0.5))
         raw = -raw if scaled < 0 else raw
     lo, hi = field.raw_range
     if not lo <= raw <= hi:
         low, high = field.value_range
-        raise FieldRangeError(f"{field.name}: {value!r} outside [{low:g}, {high:g}] {field.unit}")
+        raise FieldRangeError(f"{field.name}: {_show(value)} outside [{low:g}, {high:g}] {field.unit}")
     if field.enum is not None and issubclass(field.enum, enum.IntFlag):
         if raw & ~sum(field.enum):
             raise FieldRangeError(f"{field.name}: undefined bits in {raw:#x}")

@@ -198,7 +198,7 @@ def outdated() -> list[Path]:
     stale = []
     if not DBC_PATH.exists() or DBC_PATH.read_text() != render_dbc():
         stale.append(DBC_PATH)
-    doc = DOC_PATH.read_text()
+    doc = _read(DOC_PATH)
     if doc != render_doc(doc):
         stale.append(DOC_PATH)
     return stale
@@ -208,15 +208,34 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m protocol.generate", description=__doc__.split("\n")[0])
     parser.add_argument("--check", action="store_true", help="exit 1 if a generated file is out of date")
     args = parser.parse_args(argv)
-    if args.check:
-        stale = outdated()
-        for path in stale:
-            print(f"out of date: {path} (run python -m protocol.generate)")
-        return 1 if stale else 0
-    DBC_PATH.write_text(render_dbc())
-    DOC_PATH.write_text(render_doc(DOC_PATH.read_text()))
+    try:
+        if args.check:
+            stale = outdated()
+            for path in stale:
+                print(f"out of date: {path} (run python -m protocol.generate)", file=sys.stderr)
+            return 1 if stale else 0
+        doc = render_doc(_read(DOC_PATH))  # before writing anything: a doc without markers fails here
+        _write(DBC_PATH, render_dbc())
+        _write(DOC_PATH, doc)
+    except (OSError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
     print(f"wrote {DBC_PATH} and {DOC_PATH}")
     return 0
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text()
+    except OSError as error:
+        raise OSError(f"cannot read {path}: {error.strerror or error}") from None
+
+
+def _write(path: Path, text: str) -> None:
+    try:
+        path.write_text(text)
+    except OSError as error:
+        raise OSError(f"cannot write {path}: {error.strerror or error}") from None
 
 
 if __name__ == "__main__":

@@ -351,15 +351,21 @@ BY_NAME: dict[str, Message] = {m.name: m for m in MESSAGES}
 HELLO_ID = BY_NAME["HELLO"].id
 
 
-def schema_text() -> str:
-    """Canonical rendering of everything that must match between peers."""
+def schema_text(messages: tuple[Message, ...] | None = None) -> str:
+    """Canonical rendering of everything that must match between peers (of `messages`,
+    default the table above)."""
     lines = [f"wire {WIRE_VERSION} sof {SOF.hex()}"]
-    for m in MESSAGES:
+    for m in MESSAGES if messages is None else messages:
         can = ",".join(f"{node}:{can_id:#x}" for node, can_id in sorted(m.can_ids.items()))
         lines.append(f"{m.id:#04x} {m.name} {can}")
         lines += [f"  {f.name} {f.wire} {f.scale!r}" for f in m.fields]
     return "\n".join(lines) + "\n"
 
 
-SCHEMA_HASH = zlib.crc32(schema_text().encode())
+def schema_hash(messages: tuple[Message, ...] | None = None) -> int:
+    """CRC-32 of `schema_text(messages)`."""
+    return zlib.crc32(schema_text(messages).encode())
+
+
+SCHEMA_HASH = schema_hash()
 """Carried in HELLO: peers with the same WIRE_VERSION but different tables refuse each other."""

@@ -4,23 +4,31 @@ Each vector gives a message, its sequence number and sender, the field values (p
 the decoder produces them), the raw integers, the serial frame and the CAN frames. `rejects`
 lists corrupted frames with the counter a conforming decoder must increment. `write()`
 regenerates the file from the examples below; `check()` verifies the codecs against the file
-and returns the mismatches, so a change of the codecs shows up as a diff of the file.
+and returns the mismatches, so a change of the codecs shows up as a diff of the file. A file
+that cannot be read or does not have the structure above raises `VectorFileError`, whose
+message names the file and the entry.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import re
+import struct
 from pathlib import Path
 from typing import Any
 
 from protocol import spec
 from protocol.can_mapping import CanReassembler, encode_can
-from protocol.codec import CODECS_BY_NAME, make
+from protocol.codec import CODECS_BY_NAME, describe, make
 from protocol.crc import CRC_CHECK, CRC_NAME
 from protocol.framing import StreamDecoder, encode_frame
 
 VECTORS_PATH = Path(__file__).resolve().parent / "vectors.json"
+
+
+class VectorFileError(ValueError):
+    """The vector file cannot be read or is not structured as `build()` writes it."""
 
 _EXAMPLES: tuple[tuple[str, int, str | None, dict[str, Any]], ...] = (
     ("HELLO", 0, spec.HOST, dict(wire_version=spec.WIRE_VERSION, role=spec.Role.HOST, sw_major=0,
@@ -98,56 +106,129 @@ def render() -> str:
 
 
 def write(path: Path = VECTORS_PATH) -> None:
+    """Raises OSError if `path` cannot be written."""
     path.write_text(render())
 
 
-def _check_vector(v: dict[str, Any]) -> list[str]:
-    name, seq = v["message"], v["seq"]
-    where = f"{name} seq {seq} ({v['sender']})"
+_HEX = re.compile(r"(?:[0-9a-fA-F]{2})*")
+_TYPE_NAMES = {dict: "an object", list: "a list", str: "a string", int: "an integer"}
+
+
+def _show(value: Any, limit: int = 40) -> str:
+    text = json.dumps(value) if not isinstance(value, str) else repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _received(got: list[Any]) -> str:
+    return "[" + ", ".join(f"seq {r.seq} {describe(r.message)}" for r in got) + "]" if got else "nothing"
+
+
+class _Entry:
+    """Validates the members of one JSON object, naming the file and the entry on failure."""
+
+    def __init__(self, path: Path, where: str, value: Any) -> None:
+        self.path, self.where = path, where
+        if not isinstance(value, dict):
+            self.fail(f"expected an object, got {_show(value)}")
+        self.value = value
+
+    def fail(self, problem: str) -> None:
+        raise VectorFileError(f"{self.path}: {self.where}: {problem}")
+
+    def get(self, key: str, kind: type) -> Any:
+        if key not in self.value:
+            self.fail(f"missing {key!r}")
+        item = self.value[key]
+        if not isinstance(item, kind) or (kind is int and isinstance(item, bool)):
+            self.fail(f"{key!r} must be {_TYPE_NAMES[kind]}, got {_show(item)}")
+        return item
+
+    def hex(self, key: str) -> bytes:
+        text = self.get(key, str)
+        if not _HEX.fullmatch(text):
+            self.fail(f"{key!r} is not a hex string: {_show(text)}")
+        return bytes.fromhex(text)
+
+
+def _load(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except OSError as error:
+        raise VectorFileError(f"{path}: cannot read: {error.strerror or error}") from None
+    except (ValueError, RecursionError) as error:  # not UTF-8, not JSON, nested too deep
+        raise VectorFileError(f"{path}: not a JSON file: {error}") from None
+    if not isinstance(data, dict):
+        raise VectorFileError(f"{path}: expected a JSON object at the top level, got {_show(data)}")
+    for key in ("vectors", "rejects"):
+        if not isinstance(data.get(key, []), list):
+            raise VectorFileError(f"{path}: {key!r} must be a list, got {_show(data[key])}")
+    return data
+
+
+def _check_vector(path: Path, index: int, raw_vector: Any) -> list[str]:
+    entry = _Entry(path, f"vectors[{index}]", raw_vector)
+    name = entry.get("message", str)
+    entry.where += f" ({name})"
+    seq, sender = entry.get("seq", int), entry.get("sender", str)
+    fields, raw = entry.get("fields", dict), entry.get("raw", dict)
+    serial_bytes = entry.hex("serial")
+    can_frames = entry.get("can", list)
+    frames = []
+    for k, raw_frame in enumerate(can_frames):
+        frame = _Entry(path, f"{entry.where} can[{k}]", raw_frame)
+        can_id = frame.get("id", str)
+        try:
+            frames.append((int(can_id, 16), frame.hex("data")))
+        except ValueError:
+            frame.fail(f"'id' is not a hex number: {_show(can_id)}")
+    where = f"{name} seq {seq} ({sender})"
     codec = CODECS_BY_NAME.get(name)
     if codec is None:
         return [f"{where}: unknown message"]
+    try:
+        message = make(name, **fields)
+        raw_values = list(codec.raw_values(message))
+        serial = encode_frame(message, seq).hex()
+        expected_can = encode_can(message, seq, sender)
+    except (TypeError, ValueError, OverflowError, struct.error) as error:  # FieldRangeError is a ValueError
+        return [f"{where}: cannot encode the vector's fields: {error}"]
     errors = []
-    message = make(name, **v["fields"])
-    if list(codec.raw_values(message)) != list(v["raw"].values()):
+    if raw_values != list(raw.values()):
         errors.append(f"{where}: raw values differ")
-    serial = encode_frame(message, seq).hex()
-    if serial != v["serial"]:
-        errors.append(f"{where}: serial encodes to {serial}, vector has {v['serial']}")
+    if serial != serial_bytes.hex():
+        errors.append(f"{where}: serial encodes to {serial}, vector has {serial_bytes.hex()}")
     decoder = StreamDecoder()
-    got = decoder.feed(bytes.fromhex(v["serial"]))
+    got = decoder.feed(serial_bytes)
     if [r.message for r in got] != [message] or got[0].seq != seq:
-        errors.append(f"{where}: serial vector decodes to {got}")
-    frames = [(int(f["id"], 16), bytes.fromhex(f["data"])) for f in v["can"]]
-    if encode_can(message, seq, v["sender"]) != frames:
+        errors.append(f"{where}: serial vector decodes to {_received(got)}")
+    if expected_can != frames:
         errors.append(f"{where}: CAN frames differ")
     reassembler = CanReassembler()
     got = [r for can_id, data in frames for r in reassembler.feed(can_id, data)]
     if [r.message for r in got] != [message]:
-        errors.append(f"{where}: CAN vector reassembles to {got}")
+        errors.append(f"{where}: CAN vector reassembles to {_received(got)}")
     return errors
 
 
 def check(path: Path = VECTORS_PATH) -> list[str]:
-    """Mismatches between the codecs and the vector file (empty: all good)."""
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as error:
-        return [f"{path}: {error}"]
+    """Mismatches between the codecs and the vector file (empty: all good).
+
+    Raises VectorFileError if the file cannot be read or an entry is malformed.
+    """
+    data = _load(path)
     errors = []
     if data.get("schema_hash") != f"0x{spec.SCHEMA_HASH:08X}":
-        errors.append(f"schema hash {data.get('schema_hash')} != 0x{spec.SCHEMA_HASH:08X}")
-    for v in data.get("vectors", []):
-        try:
-            errors += _check_vector(v)
-        except (KeyError, TypeError, ValueError) as error:
-            errors.append(f"vector {v.get('message')!r}: malformed ({error!r})")
-    for r in data.get("rejects", []):
+        errors.append(f"schema hash {_show(data.get('schema_hash'))} != 0x{spec.SCHEMA_HASH:08X}")
+    for index, v in enumerate(data.get("vectors", [])):
+        errors += _check_vector(path, index, v)
+    for index, raw_reject in enumerate(data.get("rejects", [])):
+        entry = _Entry(path, f"rejects[{index}]", raw_reject)
+        reason = entry.get("reason", str)
         decoder = StreamDecoder()
-        got = decoder.feed(bytes.fromhex(r["bytes"])) + decoder.flush()
-        count = getattr(decoder.counters, r["reason"], None)
+        got = decoder.feed(entry.hex("bytes")) + decoder.flush()
+        count = getattr(decoder.counters, reason, None)
         if got or count != 1:
-            errors.append(f"reject {r['reason']}: decoded {got}, counter {count}")
+            errors.append(f"reject {reason}: decoded {_received(got)}, counter {count}")
     if not data.get("vectors"):
         errors.append("no vectors")
     return errors

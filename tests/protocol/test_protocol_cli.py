@@ -109,3 +109,144 @@ def test_other_actions(capsys, argv, expected):
     code, out = run(capsys, *argv)
     assert expected in out
     assert code == (2 if "cannot" in expected else 0)
+
+
+def run_split(capsys, *argv) -> tuple[int, str, str]:
+    code = main(["protocol", *argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_decode_candump_line_with_a_bad_timestamp_is_counted_and_the_rest_decoded(capsys, tmp_path):
+    arm = next(v for v in VECTORS if v["message"] == "ARM")["can"][0]
+    frame = f"{arm['id'][2:]}#{arm['data'].upper()}"
+    log = tmp_path / "dump.log"
+    log.write_text("\n".join([
+        "(1.2.3) can0 080#0001",  # matches the line pattern, but is not a number
+        f"({'9' * 400}) can0 080#0001",  # a number, but float() makes it inf
+        f"(1700000000.000100) can0 {frame}",
+        "(1700000000.000200) can0 080#0001",
+    ]) + "\n")
+    code, out, err = run_split(capsys, "decode", "--can", str(log))
+    assert code == 0 and "Traceback" not in out + err
+    assert "1700000000.000100 seq=1   first     ARM action=ARM" in out
+    assert "1700000000.000200 seq=0   reordered ARM action=ARM" in out
+    assert "messages_ok=2" in out and "unreadable_lines=2" in out
+    assert run_split(capsys, "decode", "--can", "--strict", str(log))[0] == 1
+
+
+@pytest.mark.parametrize("text", ["zz", "0xGG", "a5 5a zz", "\udcff"])
+def test_decode_explicit_hex_that_is_not_hex_is_an_error(capsys, text):
+    code, out, err = run_split(capsys, "decode", "--hex", text)
+    assert code == 1 and out == ""
+    assert err.startswith("error: not a hex string: ") and err.count("\n") == 1
+
+
+def test_decode_explicit_hex_still_accepts_prefixes_and_separators(capsys):
+    spaced = " ".join("0x" + serial_of("ARM")[k:k + 2] for k in range(0, len(serial_of("ARM")), 2))
+    code, out, _ = run_split(capsys, "decode", "--strict", "--hex", spaced.replace(" 0x5a", ":5a"))
+    assert code == 0 and "ARM action=ARM" in out
+
+
+def test_decode_can_log_that_yields_no_frames_is_reported(capsys, tmp_path):
+    misnamed = tmp_path / "capture.asc"  # candump text under python-can's ASC suffix
+    misnamed.write_text("(1700000000.000000) can0 080#0001\n" * 3)
+    code, out, err = run_split(capsys, "decode", "--can", str(misnamed))
+    assert code == 0 and "frames_in=0" in out
+    assert f"no CAN frames read from {misnamed} (format guessed from the suffix .asc)" in err
+    assert run_split(capsys, "decode", "--can", "--strict", str(misnamed))[0] == 1
+    empty = tmp_path / "empty.asc"
+    empty.write_text("")
+    code, _, err = run_split(capsys, "decode", "--can", "--strict", str(empty))
+    assert code == 0 and err == ""
+
+
+def test_decode_mf4_is_refused_and_not_advertised(capsys, tmp_path):
+    mf4 = tmp_path / "capture.mf4"
+    mf4.write_bytes(b"MDF     4.10    " + bytes(100))
+    code, out, err = run_split(capsys, "decode", "--can", str(mf4))
+    assert code == 1 and out == "" and "Traceback" not in err
+    assert err == f"error: {mf4}: format not supported: needs asammdf, which auvhil does not ship\n"
+    result = subprocess.run([sys.executable, "-m", "auvhil.cli", "protocol", "decode", "--help"],
+                            cwd=REPO, capture_output=True, text=True, check=True)
+    assert ".asc" in result.stdout and "mf4" not in result.stdout
+    assert "mf4" not in (REPO / "docs" / "PROTOCOL.md").read_text().split("## 8.")[1].split("```")[1]
+
+
+MALFORMED_VECTOR_FILES = [
+    ("[]", "expected a JSON object at the top level"),
+    ('{"vectors": [1]}', "vectors[0]: expected an object, got 1"),
+    ('{"vectors": {}}', "'vectors' must be a list"),
+    ('{"rejects": [{"bytes": "zz", "reason": "bad_crc"}]}', "rejects[0]: 'bytes' is not a hex string: 'zz'"),
+    ('{"rejects": [{"bytes": "a55a"}]}', "rejects[0]: missing 'reason'"),
+    ('{"vectors": [{"message": "ARM", "seq": "1"}]}', "vectors[0] (ARM): 'seq' must be an integer, got '1'"),
+    ('{"vectors": [{"message": "ARM", "seq": 1, "sender": "host", "fields": {}, "raw": [], "serial": ""}]}',
+     "vectors[0] (ARM): 'raw' must be an object"),
+    ('{"vectors": [{"message": "ARM", "seq": 1, "sender": "host", "fields": {}, "raw": {}, "serial": "",'
+     ' "can": [{"id": "0xZZ", "data": ""}]}]}', "vectors[0] (ARM) can[0]: 'id' is not a hex number"),
+    ("{not json", "not a JSON file"),
+    ("[" * 100_000, "not a JSON file"),
+]
+
+
+@pytest.mark.parametrize("text, problem", MALFORMED_VECTOR_FILES)
+def test_vectors_check_of_a_malformed_file_is_a_one_line_error(capsys, tmp_path, text, problem):
+    path = tmp_path / "vectors.json"
+    path.write_text(text)
+    code, out, err = run_split(capsys, "vectors", "--check", "--path", str(path))
+    assert code == 1 and out == "" and "Traceback" not in err
+    assert err.count("\n") == 1 and err.startswith(f"error: {path}: ") and problem in err, err
+
+
+def test_vectors_check_reports_mismatches_on_stderr_without_reprs(capsys, tmp_path):
+    data = json.loads(VECTORS_PATH.read_text())
+    data["rejects"][0]["bytes"] = serial_of("ARM")  # a valid frame: decodes instead of rejecting
+    data["vectors"][0]["fields"]["role"] = 2
+    path = tmp_path / "vectors.json"
+    path.write_text(json.dumps(data))
+    code, out, err = run_split(capsys, "vectors", "--check", "--path", str(path))
+    assert code == 1 and out == f"{path}: 6 mismatches\n"  # 5 for the HELLO vector, 1 reject
+    assert "MISMATCH reject bad_crc: decoded [seq 1 ARM action=ARM], counter 0" in err
+    assert "Received(" not in err and "<SeqEvent" not in err
+
+
+def test_vectors_check_of_a_directory_is_a_clear_error(capsys, tmp_path):
+    code, out, err = run_split(capsys, "vectors", "--check", "--path", str(tmp_path))
+    assert code == 1 and out == "" and err.startswith(f"error: {tmp_path}: cannot read: ")
+
+
+@pytest.mark.parametrize("where", ["afile/x.json", "adir"])
+def test_vectors_write_to_an_unwritable_path_is_a_clear_error(capsys, tmp_path, where):
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "adir").mkdir()
+    path = tmp_path / where
+    code, out, err = run_split(capsys, "vectors", "--write", "--path", str(path))
+    assert code == 1 and out == "" and "Traceback" not in err
+    assert err.startswith(f"error: cannot write {path}: ") and err.count("\n") == 1
+
+
+def test_generate_to_an_unwritable_path_is_a_clear_error_and_writes_nothing(capsys, tmp_path, monkeypatch):
+    from protocol import generate
+
+    (tmp_path / "afile").write_text("")
+    doc = tmp_path / "PROTOCOL.md"
+    doc.write_text(generate.DOC_PATH.read_text().replace("| 0x21 | STATE |", "| 0x21 | OLD |"))
+    before = doc.read_text()
+    monkeypatch.setattr(generate, "DOC_PATH", doc)
+    monkeypatch.setattr(generate, "DBC_PATH", tmp_path / "afile" / "auvhil.dbc")
+    code, out, err = run_split(capsys, "generate")
+    assert code == 1 and out == "" and "Traceback" not in err
+    assert err == f"error: cannot write {tmp_path / 'afile' / 'auvhil.dbc'}: Not a directory\n"
+    assert doc.read_text() == before
+    monkeypatch.setattr(generate, "DOC_PATH", tmp_path / "missing.md")
+    code, _, err = run_split(capsys, "generate", "--check")
+    assert code == 1 and err.startswith(f"error: cannot read {tmp_path / 'missing.md'}: ")
+
+
+def test_fuzz_bench_with_an_unwritable_json_path_fails_before_running(capsys, tmp_path):
+    from bench import protocol_fuzz
+
+    (tmp_path / "afile").write_text("")
+    assert protocol_fuzz.main(["--json", str(tmp_path / "afile" / "out.json")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: cannot create {tmp_path / 'afile'}: ") and "Traceback" not in err

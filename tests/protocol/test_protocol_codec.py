@@ -140,3 +140,22 @@ def test_hello_layout_is_frozen(data):
     )
     message = data.draw(message_of(CODECS[hello.id]))
     assert encode_payload(message)[7:] == message.schema_hash.to_bytes(4, "little")
+
+
+def test_field_errors_show_numpy_values_as_plain_numbers():
+    np = pytest.importorskip("numpy")
+    thrust = spec.BY_NAME["THRUSTER_CMD"].fields[2]
+    with pytest.raises(FieldRangeError) as error:
+        to_raw(thrust, np.float64(400.0))
+    assert str(error.value) == "thrust_1: 400.0 outside [-327.68, 327.67] N"
+    with pytest.raises(FieldRangeError) as error:
+        to_raw(thrust, np.float32("nan"))
+    assert str(error.value) == "thrust_1: nan is not finite"
+    slot = spec.BY_NAME["OBSTACLE"].fields[1]
+    assert to_raw(slot, np.uint8(7)) == 7  # a numpy integer is an integer
+    with pytest.raises(FieldRangeError) as error:
+        to_raw(slot, np.int64(300))
+    assert str(error.value) == "slot: 300 outside [0, 255] "
+    with pytest.raises(FieldRangeError) as error:
+        to_raw(slot, np.float64(7.0))
+    assert str(error.value) == "slot: expected an integer, got 7.0"

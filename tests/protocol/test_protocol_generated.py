@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import cantools
+import pytest
 
 from protocol import budget, generate, spec, vectors
 
@@ -60,6 +62,37 @@ def test_every_cycle_fits_the_uart_with_30_percent_margin_each_direction():
     assert budget.obstacle_refresh_hz() >= 10
 
 
-def test_schema_hash_changes_with_the_table():
-    text = spec.schema_text()
-    assert "THRUSTER_CMD" in text and "thrust_8 i16 0.01" in text
+def _changed(message: str, /, **changes) -> tuple[spec.Message, ...]:
+    """A copy of the message table with one message changed."""
+    return tuple(dataclasses.replace(m, **changes) if m.name == message else m for m in spec.MESSAGES)
+
+
+def _field_changed(message: str, field: str, /, **changes) -> tuple[spec.Message, ...]:
+    m = spec.BY_NAME[message]
+    fields = tuple(dataclasses.replace(f, **changes) if f.name == field else f for f in m.fields)
+    return _changed(message, fields=fields)
+
+
+def test_schema_hash_is_stable_for_an_unchanged_table():
+    copy = tuple(dataclasses.replace(m, fields=tuple(dataclasses.replace(f) for f in m.fields))
+                 for m in spec.MESSAGES)
+    assert copy is not spec.MESSAGES
+    assert spec.schema_hash(copy) == spec.schema_hash() == spec.SCHEMA_HASH
+    assert spec.SCHEMA_HASH == int(json.loads(vectors.VECTORS_PATH.read_text())["schema_hash"], 16)
+
+
+@pytest.mark.parametrize("table", [
+    pytest.param(lambda: _field_changed("THRUSTER_CMD", "thrust_8", scale=0.02), id="field scale"),
+    pytest.param(lambda: _field_changed("STATE", "x", wire="i32"), id="field wire type"),
+    pytest.param(lambda: _field_changed("STATE", "x", name="x_m"), id="field name"),
+    pytest.param(lambda: _changed("STATE", id=0x23), id="message id"),
+    pytest.param(lambda: _changed("STATE", name="STATE2"), id="message name"),
+    pytest.param(lambda: _changed("STATE", can_ids={spec.BOARD: 0x120}), id="CAN id"),
+    pytest.param(lambda: _changed("STATE", fields=spec.BY_NAME["STATE"].fields[::-1]), id="field order"),
+    pytest.param(lambda: _changed("ARM", fields=spec.BY_NAME["ARM"].fields * 2), id="extra field"),
+    pytest.param(lambda: tuple(m for m in spec.MESSAGES if m.name != "OBSTACLE"), id="message removed"),
+])
+def test_schema_hash_changes_with_the_table(table):
+    changed = table()
+    assert changed != spec.MESSAGES
+    assert spec.schema_hash(changed) != spec.SCHEMA_HASH

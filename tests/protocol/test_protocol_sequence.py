@@ -56,13 +56,16 @@ def test_any_shuffle_with_drops_counts_exactly_the_missing_frames(order, dropped
     """Within the window, after everything arrived, lost = frames never sent over."""
     arrived = [s for s in order if s not in dropped]
     tracker = SeqTracker()
-    for s in [100] + [101 + s for s in arrived]:
-        tracker.observe("s", s & 0xFF)
+    got = [tracker.observe("s", s & 0xFF) for s in [100] + [101 + s for s in arrived]]
     newest = max(arrived, default=-1)
     never_arrived_before_newest = len([s for s in range(newest + 1) if s in dropped])
-    assert newest < WINDOW
+    # An arrival older than one already seen is a late one; everything else is new.
+    late = [any(earlier > s for earlier in arrived[:k]) for k, s in enumerate(arrived)]
+    assert got[0] == SeqEvent.FIRST
+    assert [event == SeqEvent.REORDERED for event in got[1:]] == late
+    assert SeqEvent.RESYNC not in got and SeqEvent.DUPLICATE not in got
     assert tracker.lost == never_arrived_before_newest
-    assert tracker.duplicate == 0
+    assert tracker.reordered == sum(late) and tracker.duplicate == 0 and tracker.resync == 0
 
 
 def test_decoder_reports_sequence_events_per_message_id():
@@ -76,3 +79,11 @@ def test_decoder_reports_sequence_events_per_message_id():
         "first", "first", "in_order", "gap", "duplicate", "in_order", "reordered"]
     c = decoder.all_counters()
     assert (c["seq_lost"], c["seq_duplicate"], c["seq_reordered"]) == (0, 1, 1)
+
+
+def test_window_edge_older_is_a_restart():
+    """WINDOW - 1 behind the newest is still tracked; WINDOW behind means the peer restarted."""
+    got, _ = events(list(range(WINDOW + 1)) + [1])
+    assert got[-1] == "duplicate"
+    got, counters = events(list(range(WINDOW + 1)) + [0])
+    assert got[-1] == "resync" and counters["seq_resync"] == 1
