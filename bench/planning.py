@@ -5,7 +5,8 @@
 Reports, per destination: IIFDS whole-path time (median of N runs) at the scenario's step and
 at 0.1 s, A* time at the given resolution (median of M runs), their ratio; and the per-step
 cost of one planning step as the control loop calls it (`host.iifds.flow_velocity` with a
-prepared field: median and p99 in microseconds), plus the numpy form for comparison.
+prepared field: median and p99 in microseconds), the compiled kernel alone called from a compiled
+loop over the same points (median over rounds of the mean per step), plus the numpy form for comparison.
 """
 
 from __future__ import annotations
@@ -19,8 +20,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numba
 import numpy as np
 
+from host import iifds_scalar as kernel
 from host.astar import plan_astar
 from host.iifds import flow_velocity, flow_velocity_numpy, prepare
 from host.path_metrics import summarize
@@ -48,6 +51,30 @@ def _per_step_us(fn, points, goal, field, cfg, rounds: int = 5) -> dict:
             samples.append(time.perf_counter() - t0)
     s = np.array(samples) * 1e6
     return {"median_us": float(np.median(s)), "p99_us": float(np.percentile(s, 99)), "samples": int(s.size)}
+
+
+@numba.njit(cache=True)
+def _kernel_loop(points, goal, table, moving, prm):
+    acc = 0.0
+    for i in range(points.shape[0]):
+        ox, oy, oz, st = kernel.flow(points[i, 0], points[i, 1], points[i, 2], goal[0], goal[1], goal[2], table,
+                                     0.0, moving, prm)
+        acc += ox + st
+    return acc
+
+
+def _compiled_step_us(points, goal, field, cfg, rounds: int = 200) -> dict:
+    """kernel.flow called from a compiled loop (no Python entry per step): mean per step per round."""
+    pts, prm = np.ascontiguousarray(points, dtype=float), kernel.params(cfg)
+    _kernel_loop(pts, goal, field.table, field.moving, prm)
+    per = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        _kernel_loop(pts, goal, field.table, field.moving, prm)
+        per.append((time.perf_counter() - t0) / pts.shape[0])
+    s = np.array(per) * 1e6
+    return {"median_us": float(np.median(s)), "p99_us": float(np.percentile(s, 99)), "rounds": rounds,
+            "steps_per_round": int(pts.shape[0])}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,10 +116,12 @@ def main(argv: list[str] | None = None) -> int:
     pts = rows and plan_path(scn.start_m, scn.goals_m[0], snap, cfg).points_m[:-1]
     goal0 = scn.goals_m[0]
     per_step = {"flow_velocity": _per_step_us(flow_velocity, pts, goal0, field, cfg),
+                "compiled_loop": _compiled_step_us(pts, goal0, field, cfg),
                 "flow_velocity_numpy": _per_step_us(flow_velocity_numpy, pts, goal0, field, cfg, rounds=2),
                 "obstacles": snap.count}
     print(f"per step ({snap.count} obstacles): flow_velocity median {per_step['flow_velocity']['median_us']:.1f} us, "
-          f"p99 {per_step['flow_velocity']['p99_us']:.1f} us; numpy form median "
+          f"p99 {per_step['flow_velocity']['p99_us']:.1f} us; from a compiled loop "
+          f"{per_step['compiled_loop']['median_us']:.2f} us; numpy form median "
           f"{per_step['flow_velocity_numpy']['median_us']:.1f} us")
     doc = {"scenario": str(scn.path), "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                                                   "python": sys.version.split()[0],

@@ -27,8 +27,7 @@ from enum import Enum
 
 import numpy as np
 
-from host.iifds_scalar import SCALAR_MAX_K
-from host.iifds_scalar import flow as scalar_flow
+from host import iifds_scalar as kernel
 from host.planner_config import PlannerConfig
 from vehicle.obstacles import ObstacleSnapshot
 
@@ -59,8 +58,7 @@ class Field:
     inv_two_e_min: np.ndarray  # (K,) 1 / (2 min(p, q, r)): radial surface distance, see _surface_distance
     spheres: bool              # every exponent is 1: eq. (13) without powers
     moving: bool               # some obstacle has a non-zero velocity
-    rows: tuple                # the same constants as float tuples, for host/iifds_scalar.py
-    sphere_rows: tuple | None  # (cx, cy, cz, 1/R^2, 2/R^2, R) when every obstacle is a sphere
+    table: np.ndarray          # (K, kernel.NCOL) the same constants for the compiled form (host/iifds_scalar.py)
 
     @property
     def count(self) -> int:
@@ -68,21 +66,15 @@ class Field:
 
 
 def prepare(snap: ObstacleSnapshot) -> Field:
-    e = np.asarray(snap.exponents, dtype=float).reshape(-1, 3)
-    v = np.asarray(snap.velocities_mps, dtype=float).reshape(-1, 3)
     centers = np.asarray(snap.centers_m, dtype=float).reshape(-1, 3)
+    v = np.asarray(snap.velocities_mps, dtype=float).reshape(-1, 3)
     axes = np.asarray(snap.axes_m, dtype=float).reshape(-1, 3)
-    inv = 1.0 / (2.0 * e.min(axis=1)) if e.size else np.zeros(0)
-    rows = tuple((*c, *a, *e2, *vel, i, bool(e2[0] == e2[1] == e2[2] == 2.0 and a[0] == a[1] == a[2]),
-                  1.0 / (a[0] * a[0]))
-                 for c, a, e2, vel, i in zip(centers.tolist(), axes.tolist(), (2.0 * e).tolist(),
-                                             v.tolist(), inv.tolist()))
-    sphere_rows = None
-    if rows and all(row[13] for row in rows):
-        sphere_rows = tuple((r[0], r[1], r[2], r[14], 2.0 * r[14], r[3]) for r in rows)
-    return Field(centers_m=centers, velocities_mps=v, axes_m=axes, two_e=2.0 * e, two_e_minus_1=2.0 * e - 1.0,
-                 inv_two_e_min=inv, spheres=bool(np.all(e == 1.0)), moving=bool(np.any(v != 0.0)), rows=rows,
-                 sphere_rows=sphere_rows)
+    e = np.asarray(snap.exponents, dtype=float).reshape(-1, 3)
+    # one compiled call (a few dozen numpy calls on (K, 3) arrays would cost ~50 us per snapshot)
+    table, unit_exponents, moving = kernel.obstacle_table(centers, v, axes, e)
+    two_e = table[:, kernel.E_X:kernel.E_X + 3]   # 2p, 2q, 2r
+    return Field(centers_m=centers, velocities_mps=v, axes_m=axes, two_e=two_e, two_e_minus_1=two_e - 1.0,
+                 inv_two_e_min=table[:, kernel.C_INV], spheres=unit_exponents, moving=moving, table=table)
 
 
 def _as_field(obs: Field | ObstacleSnapshot) -> Field:
@@ -206,20 +198,22 @@ def modification_matrix(point_m, goal_m, obs: Field | ObstacleSnapshot, cfg: Pla
 # --- one step ---------------------------------------------------------------------------
 
 
+# Status of each kernel status code (host/iifds_scalar.py STATUS_VALUES).
+STATUS_OF_CODE = tuple(Status(v) for v in kernel.STATUS_VALUES)
+
+
 def flow_velocity(point_m: np.ndarray, goal_m: np.ndarray, obs: Field | ObstacleSnapshot,
                   cfg: PlannerConfig) -> tuple[np.ndarray, Status]:
     """Perturbed flow velocity u_bar(P) of eq. (31) and the step's status.
 
-    Up to SCALAR_MAX_K obstacles the float form of host/iifds_scalar.py is used (same result,
-    several times cheaper at this size); beyond, the numpy form below.
+    Computed by the compiled scalar form of host/iifds_scalar.py (same result as
+    `flow_velocity_numpy` below, the reference, for any number of obstacles).
     """
     f = _as_field(obs)
-    if f.count <= SCALAR_MAX_K:
-        px, py, pz = np.asarray(point_m, dtype=float).reshape(3).tolist()
-        gx, gy, gz = np.asarray(goal_m, dtype=float).reshape(3).tolist()
-        ox, oy, oz, status = scalar_flow(px, py, pz, gx, gy, gz, f.rows, f.moving, cfg, f.sphere_rows)
-        return np.array((ox, oy, oz)), Status(status)
-    return flow_velocity_numpy(point_m, goal_m, f, cfg)
+    ox, oy, oz, code = kernel.flow_at(np.asarray(point_m, dtype=float).reshape(3),
+                                      np.asarray(goal_m, dtype=float).reshape(3), f.table, f.moving,
+                                      kernel.params(cfg))
+    return np.array((ox, oy, oz)), STATUS_OF_CODE[code]
 
 
 def flow_velocity_numpy(point_m: np.ndarray, goal_m: np.ndarray, obs: Field | ObstacleSnapshot,

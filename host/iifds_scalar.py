@@ -1,33 +1,124 @@
-"""The IIFDS step of host/iifds.py written with Python floats, for a handful of obstacles.
+"""The IIFDS step of host/iifds.py in scalar form, compiled with numba; whole-path and horizon loops.
 
-Same equations, same guards, same statuses as `host.iifds.flow_velocity` (a test holds the two
-equal to 1e-12 on random inputs). Why a second form: a numpy call on a (6, 3) array costs
-0.5-3 us on the 2-core bench machine whatever its size, and the vectorised step needs about
-60 of them (about 100 us); with K <= SCALAR_MAX_K obstacles plain float arithmetic does the
-same step in a fraction of that (docs/PLANNER.md has the measurements). The numpy form stays
-the reference and is used for larger K.
+Same equations, same guards, same statuses as `host.iifds.flow_velocity_numpy`, the readable
+reference (a test holds the two equal to 1e-9 on random moving and static superquadrics with every
+rho/sigma law). Why a second form: a numpy call on a (6, 3) array costs 0.5-3 us whatever its
+size and the vectorised step needs about 60 of them; compiled scalar code does the whole step in
+about 1 us (docs/PLANNER.md has the measurements).
+
+Everything here is `numba.njit(cache=True)`: compiled on first use, cached in __pycache__. The
+kernels take plain arrays and integer codes, never the Status enum or PlannerConfig:
+
+* an obstacle table, (K, NCOL) float64, one row per obstacle (`host.iifds.prepare` builds it);
+* a parameter vector, (NPARAM,) float64, from `params(cfg)`;
+* status codes (OK, AT_GOAL, ...); `STATUS_VALUES[code]` is the `host.iifds.Status` value.
 """
 
 from __future__ import annotations
 
 import math
 
+import numba
+import numpy as np
+
 from host.planner_config import PlannerConfig
 
-SCALAR_MAX_K = 12
-
-# Per-obstacle row (host.iifds.prepare builds them):
-# (cx, cy, cz, ax, ay, az, 2p, 2q, 2r, vx, vy, vz, 1/(2 e_min), is_sphere, 1/r^2)
+# --- obstacle table columns (host.iifds.prepare) ---------------------------------------------
+# centre (3), semi-axes (3), 2p 2q 2r (3), velocity (3), 1/(2 e_min), is_sphere, 1/a^2
 # is_sphere: p = q = r = 1 and a = b = c (eq. 13 without powers).
-Row = tuple
+C_X, A_X, E_X, V_X, C_INV, C_SPH, C_INV_R2 = 0, 3, 6, 9, 12, 13, 14
+NCOL = 15
+
+# --- parameter vector (params) ----------------------------------------------------------------
+(P_SPEED, P_TOL, P_RHO0, P_SIGMA0, P_FLOOR, P_COS, P_SIN, P_LAMBDA, P_CAP, P_STAG, P_LAW, P_LEAVING,
+ P_DT, P_MAX_STEPS, P_TRAP_STEPS, P_TRAP_PROGRESS) = range(16)
+NPARAM = 16
+LAW_SURFACE, LAW_CENTRE, LAW_CONSTANT = 0, 1, 2
+_LAW_CODES = {"surface": LAW_SURFACE, "centre": LAW_CENTRE, "constant": LAW_CONSTANT}
+
+# --- status codes: STATUS_VALUES[code] is the host.iifds.Status value --------------------------
+OK, AT_GOAL, INSIDE, STAGNATION, REACHED, TRAPPED, BUDGET = range(7)
+RUNNING = -1  # plan_steps: neither the goal, a trap nor the budget yet
+STATUS_VALUES = ("ok", "at_goal", "inside_obstacle", "stagnation", "reached", "trapped", "budget")
+
+_PARAMS_CACHE: dict[int, tuple[PlannerConfig, np.ndarray]] = {}
 
 
-def flow(px: float, py: float, pz: float, gx: float, gy: float, gz: float, rows: tuple[Row, ...],
-         moving: bool, cfg: PlannerConfig, sphere_rows: tuple | None = None) -> tuple[float, float, float, str]:
-    """(u_bar_x, u_bar_y, u_bar_z, status value) of eq. (31); see host/iifds.py for the math.
+def params(cfg: PlannerConfig) -> np.ndarray:
+    """cfg as the kernels' parameter vector (cached per config object: configs are frozen)."""
+    hit = _PARAMS_CACHE.get(id(cfg))
+    if hit is not None and hit[0] is cfg:
+        return hit[1]
+    prm = np.empty(NPARAM)
+    prm[P_SPEED], prm[P_TOL] = cfg.speed_mps, cfg.goal_tolerance_m
+    prm[P_RHO0], prm[P_SIGMA0], prm[P_FLOOR] = cfg.rho0, cfg.sigma0, cfg.coefficient_floor
+    prm[P_COS], prm[P_SIN] = math.cos(cfg.theta), math.sin(cfg.theta)
+    prm[P_LAMBDA], prm[P_CAP], prm[P_STAG] = cfg.lambda_, cfg.speed_cap, cfg.stagnation_ratio
+    prm[P_LAW], prm[P_LEAVING] = _LAW_CODES[cfg.adaptation], float(bool(cfg.ignore_when_leaving))
+    prm[P_DT], prm[P_MAX_STEPS] = cfg.step_s, cfg.max_steps
+    prm[P_TRAP_STEPS], prm[P_TRAP_PROGRESS] = cfg.trap_steps, cfg.trap_progress_m
+    prm.flags.writeable = False
+    if len(_PARAMS_CACHE) >= 256:
+        _PARAMS_CACHE.clear()
+    _PARAMS_CACHE[id(cfg)] = (cfg, prm)
+    return prm
 
-    `sphere_rows` (cx, cy, cz, 1/R^2, 2/R^2, R) per obstacle, given when every obstacle is a
-    sphere, selects the static-sphere path (the paper's scenarios), about 1.5x cheaper again.
+
+@numba.njit(cache=True)
+def obstacle_table(centers, velocities, axes, exponents):
+    """(table, every exponent is 1, some velocity is non-zero) from a snapshot's (K, 3) arrays."""
+    K = centers.shape[0]
+    table = np.empty((K, NCOL))
+    unit_exponents, moving = True, False
+    for k in range(K):
+        for j in range(3):
+            table[k, C_X + j] = centers[k, j]
+            table[k, A_X + j] = axes[k, j]
+            table[k, E_X + j] = 2.0 * exponents[k, j]
+            table[k, V_X + j] = velocities[k, j]
+            unit_exponents = unit_exponents and exponents[k, j] == 1.0
+            moving = moving or velocities[k, j] != 0.0
+        table[k, C_INV] = 1.0 / (2.0 * min(exponents[k, 0], exponents[k, 1], exponents[k, 2]))
+        two_e, a = table[k, E_X:E_X + 3], table[k, A_X:A_X + 3]
+        sph = two_e[0] == 2.0 and two_e[1] == 2.0 and two_e[2] == 2.0 and a[0] == a[1] and a[1] == a[2]
+        table[k, C_SPH] = 1.0 if sph else 0.0
+        table[k, C_INV_R2] = 1.0 / (a[0] * a[0])
+    return table, unit_exponents, moving
+
+
+# --- one step -----------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _escape(px, py, pz, ux, uy, uz, obs, tau, speed):
+    """Inside or on an obstacle: leave along the outward normal of the smallest Gamma."""
+    best_g = math.inf
+    bx = by = bz = 0.0
+    for k in range(obs.shape[0]):
+        ax, ay, az = obs[k, A_X], obs[k, A_X + 1], obs[k, A_X + 2]
+        ex, ey, ez = obs[k, E_X], obs[k, E_X + 1], obs[k, E_X + 2]
+        dx = px - (obs[k, C_X] + tau * obs[k, V_X])
+        dy = py - (obs[k, C_X + 1] + tau * obs[k, V_X + 1])
+        dz = pz - (obs[k, C_X + 2] + tau * obs[k, V_X + 2])
+        rx, ry, rz = abs(dx / ax), abs(dy / ay), abs(dz / az)
+        g = rx ** ex + ry ** ey + rz ** ez
+        if k == 0 or g < best_g:
+            best_g = g
+            bx = math.copysign(ex * rx ** (ex - 1.0) / ax, dx)
+            by = math.copysign(ey * ry ** (ey - 1.0) / ay, dy)
+            bz = math.copysign(ez * rz ** (ez - 1.0) / az, dz)
+    norm = math.sqrt(bx * bx + by * by + bz * bz)
+    if norm == 0.0:  # exactly at the centre: any direction leaves; take the goal's
+        return ux, uy, uz, INSIDE
+    return bx * speed / norm, by * speed / norm, bz * speed / norm, INSIDE
+
+
+@numba.njit(cache=True)
+def flow(px, py, pz, gx, gy, gz, obs, tau, moving, prm):
+    """(u_bar_x, u_bar_y, u_bar_z, status code) of eq. (31); see host/iifds.py for the math.
+
+    `obs` is the obstacle table; obstacle k is taken at centre + tau * velocity (tau = 0: where
+    the snapshot has it; tau > 0: extrapolated, for a prediction horizon).
 
     One pass over the obstacles computes everything that does not depend on the weights:
     per obstacle, M_k (u - v) = (u - v) + nu_k q_k with nu_k = n_k . (u - v) and
@@ -36,215 +127,235 @@ def flow(px: float, py: float, pz: float, gx: float, gy: float, gz: float, rows:
     """
     tx_, ty_, tz_ = gx - px, gy - py, gz - pz
     d_goal = math.sqrt(tx_ * tx_ + ty_ * ty_ + tz_ * tz_)
-    if d_goal <= cfg.goal_tolerance_m:
-        return 0.0, 0.0, 0.0, "at_goal"
-    speed = cfg.speed_mps
+    if d_goal <= prm[P_TOL]:
+        return 0.0, 0.0, 0.0, AT_GOAL
+    speed = prm[P_SPEED]
     k_u = speed / d_goal
     ux, uy, uz = tx_ * k_u, ty_ * k_u, tz_ * k_u                      # eq. (14)
-    if not rows:
-        return ux, uy, uz, "ok"
-    if sphere_rows is not None and not moving and not cfg.ignore_when_leaving:
-        out = static_sphere_stepper(sphere_rows, gx, gy, gz, cfg)(px, py, pz)
-        if out is not None:
-            return out
-        return _escape(rows, px, py, pz, ux, uy, uz, speed)
-    law = cfg.adaptation
-    adaptive = law != "constant"
-    surface = law == "surface"
-    rho0, sigma0, floor = cfg.rho0, cfg.sigma0, cfg.coefficient_floor
-    inv_rho = inv_sigma = 0.0
-    if not adaptive:
-        inv_rho, inv_sigma = 1.0 / max(rho0, floor), 1.0 / max(sigma0, floor)
-    c_th, s_th = math.cos(cfg.theta), math.sin(cfg.theta)
-    exp, sqrt = math.exp, math.sqrt
-    gm1s, ns, qs, ts = [], [], [], []
-    for (cx, cy, cz, ax, ay, az, ex, ey, ez, _vx, _vy, _vz, inv, sph, inv_r2) in rows:
-        dx, dy, dz = px - cx, py - cy, pz - cz
+    K = obs.shape[0]
+    if K == 0:
+        return ux, uy, uz, OK
+    law = int(prm[P_LAW])
+    adaptive = law != LAW_CONSTANT
+    surface = law == LAW_SURFACE
+    rho0, sigma0, floor = prm[P_RHO0], prm[P_SIGMA0], prm[P_FLOOR]
+    inv_rho = 1.0 / max(rho0, floor)
+    inv_sigma = 1.0 / max(sigma0, floor)
+    c_th, s_th = prm[P_COS], prm[P_SIN]
+    # per obstacle: Gamma - 1, n (3), q (3), t (3)
+    tmp = np.empty((K, 10))
+    for k in range(K):
+        dx = px - (obs[k, C_X] + tau * obs[k, V_X])
+        dy = py - (obs[k, C_X + 1] + tau * obs[k, V_X + 1])
+        dz = pz - (obs[k, C_X + 2] + tau * obs[k, V_X + 2])
+        sph = obs[k, C_SPH] != 0.0
+        dd = dx * dx + dy * dy + dz * dz
         if sph:                                                        # eqs. (13), (23), sphere
-            dd = dx * dx + dy * dy + dz * dz
+            inv_r2 = obs[k, C_INV_R2]
             g = dd * inv_r2
             k2 = 2.0 * inv_r2
             nx, ny, nz = dx * k2, dy * k2, dz * k2
         else:                                                          # eqs. (13), (23), general
+            ax, ay, az = obs[k, A_X], obs[k, A_X + 1], obs[k, A_X + 2]
+            ex, ey, ez = obs[k, E_X], obs[k, E_X + 1], obs[k, E_X + 2]
             rx, ry, rz = abs(dx / ax), abs(dy / ay), abs(dz / az)
             wx, wy, wz = rx ** (ex - 1.0), ry ** (ey - 1.0), rz ** (ez - 1.0)
             g = wx * rx + wy * ry + wz * rz
             nx = math.copysign(ex * wx / ax, dx)
             ny = math.copysign(ey * wy / ay, dy)
             nz = math.copysign(ez * wz / az, dz)
-            dd = dx * dx + dy * dy + dz * dz
         if g <= 1.0:                                                   # on or inside: escape
-            return _escape(rows, px, py, pz, ux, uy, uz, speed)
+            return _escape(px, py, pz, ux, uy, uz, obs, tau, speed)
         if adaptive:                                                   # eqs. (21)-(22)
             if surface:
-                dist = sqrt(dd)
-                d_obs = dist * (1.0 - (1.0 / sqrt(g) if sph else g ** (-inv)))
+                d_obs = math.sqrt(dd) * (1.0 - (1.0 / math.sqrt(g) if sph else g ** (-obs[k, C_INV])))
             else:
-                d_obs = sqrt(dd)
+                d_obs = math.sqrt(dd)
             x = d_goal * d_obs
-            factor = exp(1.0 - 1.0 / x) if x > 1e-300 else 0.0
+            factor = math.exp(1.0 - 1.0 / x) if x > 1e-300 else 0.0
             inv_rho = 1.0 / max(rho0 * factor, floor)
             inv_sigma = 1.0 / max(sigma0 * factor, floor)
         r2sq = nx * nx + ny * ny                                       # eqs. (24)-(27)
         nn = r2sq + nz * nz
-        r3 = sqrt(nn)
-        r2 = sqrt(r2sq)
+        r3 = math.sqrt(nn)
+        r2 = math.sqrt(r2sq)
         if r2 <= 1e-12 * r3:
-            t0, t1, t2 = c_th, (s_th if nz > 0 else -s_th if nz < 0 else 0.0), 0.0
+            t0, t2 = c_th, 0.0
+            t1 = s_th if nz > 0 else (-s_th if nz < 0 else 0.0)
         else:
             kk = s_th / r3
             t0, t1, t2 = (c_th * ny + kk * nx * nz) / r2, (-c_th * nx + kk * ny * nz) / r2, -kk * r2
         ct = g ** -inv_sigma / r3                                      # eq. (20), tangential
         cn = g ** -inv_rho / nn                                        # eq. (20), repulsive
-        qs.append((ct * t0 - cn * nx, ct * t1 - cn * ny, ct * t2 - cn * nz))
-        ns.append((nx, ny, nz))
-        ts.append((t0, t1, t2))
-        gm1s.append(g - 1.0)
-    K = len(gm1s)
-    if K == 1:                                                         # eqs. (17)-(18)
-        ws = (1.0,)
+        tmp[k, 0] = g - 1.0
+        tmp[k, 1], tmp[k, 2], tmp[k, 3] = nx, ny, nz
+        tmp[k, 4], tmp[k, 5], tmp[k, 6] = ct * t0 - cn * nx, ct * t1 - cn * ny, ct * t2 - cn * nz
+        tmp[k, 7], tmp[k, 8], tmp[k, 9] = t0, t1, t2
+    ws = np.empty(K)                                                   # eqs. (17)-(18)
+    if K == 1:
+        ws[0] = 1.0
     else:
-        raw = []
-        for gk in gm1s:
+        total = 0.0
+        for k in range(K):
+            gk = tmp[k, 0]
             w = 1.0
-            for gi in gm1s:  # the i = k factor is 1/2 for every k: normalisation removes it
+            for i in range(K):  # the i = k factor is 1/2 for every k: normalisation removes it
+                gi = tmp[i, 0]
                 w *= gi / (gi + gk)
-            raw.append(w)
-        total = sum(raw)
-        ws = [w / total for w in raw]
+            ws[k] = w
+            total += w
+        for k in range(K):
+            ws[k] = ws[k] / total
+    vx = vy = vz = 0.0
     if moving:                                                         # eqs. (29)-(30)
-        lam = cfg.lambda_
-        vx = vy = vz = 0.0
-        for w, gk1, row in zip(ws, gm1s, rows):
-            e = w * exp(-gk1 / lam)
-            vx += e * row[9]
-            vy += e * row[10]
-            vz += e * row[11]
+        lam = prm[P_LAMBDA]
+        for k in range(K):
+            e = ws[k] * math.exp(-tmp[k, 0] / lam)
+            vx += e * obs[k, V_X]
+            vy += e * obs[k, V_X + 1]
+            vz += e * obs[k, V_X + 2]
         ux, uy, uz = ux - vx, uy - vy, uz - vz
-    leaving_off = cfg.ignore_when_leaving
+    leaving_off = prm[P_LEAVING] != 0.0
     ox, oy, oz = ux, uy, uz
-    for w, (nx, ny, nz), (qx, qy, qz) in zip(ws, ns, qs):
-        nu = nx * ux + ny * uy + nz * uz
+    for k in range(K):
+        nu = tmp[k, 1] * ux + tmp[k, 2] * uy + tmp[k, 3] * uz
         if leaving_off and nu >= 0.0:
             continue
-        c = w * nu
-        ox += c * qx
-        oy += c * qy
-        oz += c * qz
+        c = ws[k] * nu
+        ox += c * tmp[k, 4]
+        oy += c * tmp[k, 5]
+        oz += c * tmp[k, 6]
     if moving:
         ox, oy, oz = ox + vx, oy + vy, oz + vz                         # eq. (31)
     s2 = ox * ox + oy * oy + oz * oz
-    cap = cfg.speed_cap * speed
+    cap = prm[P_CAP] * speed
     if s2 > cap * cap:
-        k_c = cap / sqrt(s2)
-        return ox * k_c, oy * k_c, oz * k_c, "ok"
-    if s2 < (cfg.stagnation_ratio * speed) ** 2:
-        t = ts[max(range(K), key=ws.__getitem__)]
-        return -speed * t[0], -speed * t[1], -speed * t[2], "stagnation"
-    return ox, oy, oz, "ok"
+        k_c = cap / math.sqrt(s2)
+        return ox * k_c, oy * k_c, oz * k_c, OK
+    stag = prm[P_STAG] * speed
+    if s2 < stag * stag:
+        best = 0
+        for k in range(1, K):
+            if ws[k] > ws[best]:
+                best = k
+        return -speed * tmp[best, 7], -speed * tmp[best, 8], -speed * tmp[best, 9], STAGNATION
+    return ox, oy, oz, OK
 
 
-def _escape(rows, px, py, pz, ux, uy, uz, speed):
-    """Inside or on an obstacle: leave along the outward normal of the smallest Gamma."""
-    best = None
-    for (cx, cy, cz, ax, ay, az, ex, ey, ez, *_rest) in rows:
-        dx, dy, dz = px - cx, py - cy, pz - cz
-        rx, ry, rz = abs(dx / ax), abs(dy / ay), abs(dz / az)
-        g = rx ** ex + ry ** ey + rz ** ez
-        if best is None or g < best[0]:
-            n = (math.copysign(ex * rx ** (ex - 1.0) / ax, dx), math.copysign(ey * ry ** (ey - 1.0) / ay, dy),
-                 math.copysign(ez * rz ** (ez - 1.0) / az, dz))
-            best = (g, n)
-    n = best[1]
-    norm = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
-    if norm == 0.0:  # exactly at the centre: any direction leaves; take the goal's
-        return ux, uy, uz, "inside_obstacle"
-    return n[0] * speed / norm, n[1] * speed / norm, n[2] * speed / norm, "inside_obstacle"
+@numba.njit(cache=True)
+def flow_at(point, goal, obs, moving, prm):
+    """`flow` with the point and goal as (3,) arrays (the Python entry of host.iifds.flow_velocity)."""
+    return flow(point[0], point[1], point[2], goal[0], goal[1], goal[2], obs, 0.0, moving, prm)
 
 
-def static_sphere_stepper(sphere_rows: tuple, gx: float, gy: float, gz: float, cfg: PlannerConfig):
-    """`flow` for static spheres and a fixed goal, as a closure over every constant.
+# --- whole path (host.path_planning.plan_path) ------------------------------------------------
 
-    Whole-path planning calls this once per step (hundreds of times per path), so the
-    settings are read once here and live in closure cells; per step there are two passes
-    over the obstacles and no per-obstacle tuples. The closure returns None when P is on or
-    inside a sphere (the caller falls back to `flow`, which returns the escape velocity).
+
+@numba.njit(cache=True)
+def plan_steps(goal, obs_seq, moving, prm, pts, n, best, since, stagnations, steps):
+    """The next `steps` steps of a whole path (eq. 32 with the guards of plan_path).
+
+    pts: (max_steps + 2, 3) buffer, pts[n - 1] the current point. obs_seq: (T, K, NCOL), the
+    obstacle table of the j-th of these steps is obs_seq[min(j, T - 1)] (T = 1: a static snapshot).
+    best / since: the trap detector's state; stagnations: steps that used the fallback.
+    Returns (n, best, since, stagnations, status, d_goal), status RUNNING when none of the goal,
+    a trap or the budget (the caller's) ended the path within these steps.
     """
-    speed, tol = cfg.speed_mps, cfg.goal_tolerance_m
-    law = cfg.adaptation
-    rho0, sigma0, floor = cfg.rho0, cfg.sigma0, cfg.coefficient_floor
-    adaptive, surface = law != "constant", law == "surface"
-    const_inv_rho, const_inv_sigma = 1.0 / max(rho0, floor), 1.0 / max(sigma0, floor)
-    c_th, s_th = math.cos(cfg.theta), math.sin(cfg.theta)
-    cap2 = (cfg.speed_cap * speed) ** 2
-    stag2 = (cfg.stagnation_ratio * speed) ** 2
-    single = len(sphere_rows) == 1
-    exp, sqrt = math.exp, math.sqrt
-
-    def step(px: float, py: float, pz: float):
-        tx_, ty_, tz_ = gx - px, gy - py, gz - pz
-        d_goal = sqrt(tx_ * tx_ + ty_ * ty_ + tz_ * tz_)
-        if d_goal <= tol:
-            return 0.0, 0.0, 0.0, "at_goal"
-        k_u = speed / d_goal
-        ux, uy, uz = tx_ * k_u, ty_ * k_u, tz_ * k_u                  # eq. (14)
-        gm1s = []
-        for (cx, cy, cz, inv_r2, _k2, _r) in sphere_rows:
-            dx, dy, dz = px - cx, py - cy, pz - cz
-            g = (dx * dx + dy * dy + dz * dz) * inv_r2                 # eq. (13)
-            if g <= 1.0:
-                return None
-            gm1s.append(g - 1.0)
-        if single:                                                     # eqs. (17)-(18)
-            ws = (1.0,)
-            total = 1.0
+    dt, tol = prm[P_DT], prm[P_TOL]
+    trap_steps, trap_progress = int(prm[P_TRAP_STEPS]), prm[P_TRAP_PROGRESS]
+    budget = int(prm[P_MAX_STEPS])
+    gx, gy, gz = goal[0], goal[1], goal[2]
+    px, py, pz = pts[n - 1, 0], pts[n - 1, 1], pts[n - 1, 2]
+    last = obs_seq.shape[0] - 1
+    d_goal = math.sqrt((gx - px) ** 2 + (gy - py) ** 2 + (gz - pz) ** 2)
+    for j in range(steps):
+        ox, oy, oz, st = flow(px, py, pz, gx, gy, gz, obs_seq[min(j, last)], 0.0, moving, prm)
+        if st == STAGNATION:
+            stagnations += 1
+        sx, sy, sz = ox * dt, oy * dt, oz * dt
+        rx, ry, rz = gx - px, gy - py, gz - pz
+        if st == AT_GOAL or (st == OK and sx * sx + sy * sy + sz * sz >= rx * rx + ry * ry + rz * rz):
+            px, py, pz = gx, gy, gz  # lands on the goal: no overshoot
         else:
-            ws = []
-            for gk in gm1s:
-                w = 1.0
-                for gi in gm1s:  # the i = k factor is 1/2 for every k: normalisation removes it
-                    w *= gi / (gi + gk)
-                ws.append(w)
-            total = sum(ws)
-        inv_rho, inv_sigma = const_inv_rho, const_inv_sigma
-        ox = oy = oz = 0.0
-        best_w, best_t = -1.0, None
-        for (cx, cy, cz, inv_r2, k2, r), w, gm1 in zip(sphere_rows, ws, gm1s):
-            dx, dy, dz = px - cx, py - cy, pz - cz
-            g = gm1 + 1.0
-            nx, ny, nz = dx * k2, dy * k2, dz * k2                      # eq. (23)
-            if adaptive:                                               # eqs. (21)-(22)
-                dist = sqrt(dx * dx + dy * dy + dz * dz)
-                x = d_goal * (dist - r if surface else dist)
-                factor = exp(1.0 - 1.0 / x) if x > 1e-300 else 0.0
-                rr, ss = rho0 * factor, sigma0 * factor
-                inv_rho = 1.0 / (rr if rr > floor else floor)
-                inv_sigma = 1.0 / (ss if ss > floor else floor)
-            r2sq = nx * nx + ny * ny                                   # eqs. (24)-(27)
-            nn = r2sq + nz * nz
-            r3 = sqrt(nn)
-            r2 = sqrt(r2sq)
-            if r2 <= 1e-12 * r3:
-                t0, t1, t2 = c_th, (s_th if nz > 0 else -s_th if nz < 0 else 0.0), 0.0
-            else:
-                kk = s_th / r3
-                t0, t1, t2 = (c_th * ny + kk * nx * nz) / r2, (-c_th * nx + kk * ny * nz) / r2, -kk * r2
-            if w > best_w:
-                best_w, best_t = w, (t0, t1, t2)
-            c = w * (nx * ux + ny * uy + nz * uz)                      # w_k n_k . u
-            ct = c * g ** -inv_sigma / r3                              # eq. (20), tangential
-            cn = c * g ** -inv_rho / nn                                # eq. (20), repulsive
-            ox += ct * t0 - cn * nx
-            oy += ct * t1 - cn * ny
-            oz += ct * t2 - cn * nz
-        inv_total = 1.0 / total
-        ox, oy, oz = ux + ox * inv_total, uy + oy * inv_total, uz + oz * inv_total
-        s2 = ox * ox + oy * oy + oz * oz
-        if s2 > cap2:
-            k_c = sqrt(cap2 / s2)
-            return ox * k_c, oy * k_c, oz * k_c, "ok"
-        if s2 < stag2:
-            return -speed * best_t[0], -speed * best_t[1], -speed * best_t[2], "stagnation"
-        return ox, oy, oz, "ok"
+            px, py, pz = px + sx, py + sy, pz + sz
+        pts[n, 0], pts[n, 1], pts[n, 2] = px, py, pz
+        n += 1
+        rx, ry, rz = gx - px, gy - py, gz - pz
+        d_goal = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if d_goal <= tol:
+            if d_goal > 0.0 and n <= budget:  # the goal is the last point of every reached path
+                pts[n, 0], pts[n, 1], pts[n, 2] = gx, gy, gz
+                n += 1
+            return n, best, since, stagnations, REACHED, d_goal
+        if d_goal < best - trap_progress:
+            best, since = d_goal, 0
+        else:
+            since += 1
+            if since >= trap_steps:
+                return n, best, since, stagnations, TRAPPED, d_goal
+    return n, best, since, stagnations, RUNNING, d_goal
 
-    return step
+
+# --- prediction horizon (host.reference.IifdsReference) ---------------------------------------
+
+
+@numba.njit(cache=True)
+def _tapered(px, py, pz, goal, obs, tau, moving, prm, decel):
+    """IIFDS flow at P, speed tapered to reach zero at the goal (IifdsReference._velocity)."""
+    gx, gy, gz = goal[0], goal[1], goal[2]
+    rx, ry, rz = gx - px, gy - py, gz - pz
+    d_goal = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if d_goal <= 1e-9:
+        return 0.0, 0.0, 0.0, AT_GOAL
+    if obs.shape[0] == 0:  # no obstacles: straight to the goal
+        k_u = prm[P_SPEED] / d_goal
+        ux, uy, uz, st = rx * k_u, ry * k_u, rz * k_u, OK
+    else:
+        ux, uy, uz, st = flow(px, py, pz, gx, gy, gz, obs, tau, moving, prm)
+        if st == AT_GOAL:  # inside the planner's tolerance: head straight in
+            k_u = prm[P_SPEED] / d_goal
+            ux, uy, uz = rx * k_u, ry * k_u, rz * k_u
+    speed = math.sqrt(ux * ux + uy * uy + uz * uz)
+    cap = math.sqrt(2.0 * decel * d_goal)
+    if speed > cap:
+        k_c = cap / speed
+        ux, uy, uz = ux * k_c, uy * k_c, uz * k_c
+    return ux, uy, uz, st
+
+
+@numba.njit(cache=True)
+def _advance(p, goal, obs, tau, moving, prm, decel, dt, out):
+    """out = P advanced by the tapered flow for dt, landing on the goal; returns (u, status)."""
+    ux, uy, uz, st = _tapered(p[0], p[1], p[2], goal, obs, tau, moving, prm, decel)
+    sx, sy, sz = ux * dt, uy * dt, uz * dt
+    rx, ry, rz = goal[0] - p[0], goal[1] - p[1], goal[2] - p[2]
+    if sx * sx + sy * sy + sz * sz >= rx * rx + ry * ry + rz * rz:
+        out[0], out[1], out[2] = goal[0], goal[1], goal[2]
+    else:
+        out[0], out[1], out[2] = p[0] + sx, p[1] + sy, p[2] + sz
+    return ux, uy, uz, st
+
+
+@numba.njit(cache=True)
+def horizon(carrot, goal, obs, moving, prm, decel, carrot_dt, step_s, extrapolate_s, nodes, vels):
+    """One IifdsReference cycle: advance the carrot by carrot_dt (0: not at all), then roll the
+    N + 1 nodes from it, node k with the obstacles at centre + k extrapolate_s velocity.
+
+    carrot (3,) is updated in place; nodes, vels (N + 1, 3) are filled. Returns node 0's status.
+    """
+    if carrot_dt > 0.0:
+        p0 = carrot.copy()
+        _advance(p0, goal, obs, 0.0, moving, prm, decel, carrot_dt, carrot)
+    N = nodes.shape[0] - 1
+    status0 = OK
+    nodes[0, 0], nodes[0, 1], nodes[0, 2] = carrot[0], carrot[1], carrot[2]
+    for k in range(N + 1):
+        tau = k * extrapolate_s if moving else 0.0
+        if k < N:
+            ux, uy, uz, st = _advance(nodes[k], goal, obs, tau, moving, prm, decel, step_s, nodes[k + 1])
+        else:
+            ux, uy, uz, st = _tapered(nodes[k, 0], nodes[k, 1], nodes[k, 2], goal, obs, tau, moving, prm, decel)
+        vels[k, 0], vels[k, 1], vels[k, 2] = ux, uy, uz
+        if k == 0:
+            status0 = st
+    return status0

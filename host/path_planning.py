@@ -19,10 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from host.iifds import Field, Status, flow_velocity_numpy, gamma_and_normal, next_point, prepare
-from host.iifds_scalar import SCALAR_MAX_K
-from host.iifds_scalar import flow as scalar_flow
-from host.iifds_scalar import static_sphere_stepper
+from host import iifds_scalar as kernel
+from host.iifds import STATUS_OF_CODE, Field, Status, gamma_and_normal, next_point, prepare
 from host.planner_config import PlannerConfig
 from vehicle.obstacles import ObstacleSnapshot
 
@@ -66,12 +64,18 @@ def _inside(point: np.ndarray, f: Field) -> bool:
     return bool(g.min() <= 1.0)
 
 
+# Moving obstacles: snapshots are taken in Python (the callable of time), this many steps at a
+# time, and the compiled loop runs over them; at most this many snapshots are taken past the end.
+MOVING_CHUNK_STEPS = 8
+
+
 def plan_path(start_m, goal_m, obstacles: ObstaclesAt, cfg: PlannerConfig, t0_s: float = 0.0) -> PathResult:
     """Whole path from start to goal: eq. (32) stepped with cfg.step_s, obstacles at each time.
 
-    The loop is written with Python floats (one `scalar_flow` call per step) because the
-    per-step numpy overhead would dominate the 10 ms whole-path budget; with more than
-    SCALAR_MAX_K obstacles it calls the numpy form. Same landing rule as `next_point`.
+    The loop over steps is compiled (host/iifds_scalar.py `plan_steps`, with the guards: goal
+    tolerance, landing rule of `next_point`, trap detection, budget). A static snapshot goes in
+    whole; for moving obstacles (a callable t -> snapshot) the snapshots at t0 + k dt are taken
+    in Python, MOVING_CHUNK_STEPS at a time, and the compiled loop steps through them.
     """
     start = np.asarray(start_m, dtype=float).reshape(3)
     goal = np.asarray(goal_m, dtype=float).reshape(3)
@@ -83,62 +87,36 @@ def plan_path(start_m, goal_m, obstacles: ObstaclesAt, cfg: PlannerConfig, t0_s:
     if not moving and _inside(goal, field):
         return PathResult(start[None].copy(), np.array([t0_s]), Status.GOAL_INSIDE, 0, 0,
                           f"goal {goal.tolist()} is on or inside an obstacle")
-    dt, budget, tol = cfg.step_s, cfg.max_steps, cfg.goal_tolerance_m
-    use_scalar = field.count <= SCALAR_MAX_K
-    fast = None
-    if use_scalar and not moving and field.sphere_rows is not None and not cfg.ignore_when_leaving:
-        fast = static_sphere_stepper(field.sphere_rows, *goal.tolist(), cfg)
-    px, py, pz = start.tolist()
-    gx, gy, gz = goal.tolist()
-    points = [(px, py, pz)]
-    append = points.append
-    # trap detection (inlined _TrapDetector: this loop is the whole-path hot path)
-    trap_steps, trap_progress = cfg.trap_steps, cfg.trap_progress_m
-    best, since = math.dist((px, py, pz), (gx, gy, gz)), 0
-    stagnations = 0
-    status, message = Status.BUDGET, f"step budget of {budget} steps used up before the goal"
-    sqrt = math.sqrt
-    for step in range(budget):
-        out = fast(px, py, pz) if fast is not None else None
-        if out is not None:
-            ox, oy, oz, st = out
-        else:
-            if moving and step > 0:
-                field = prepare(obstacles(t0_s + step * dt))
-            if use_scalar:
-                ox, oy, oz, st = scalar_flow(px, py, pz, gx, gy, gz, field.rows, field.moving, cfg,
-                                             field.sphere_rows)
-            else:
-                u_bar, st_enum = flow_velocity_numpy((px, py, pz), goal, field, cfg)
-                (ox, oy, oz), st = u_bar.tolist(), st_enum.value
-        if st == "stagnation":
-            stagnations += 1
-        sx, sy, sz = ox * dt, oy * dt, oz * dt
-        rx, ry, rz = gx - px, gy - py, gz - pz
-        if st == "at_goal" or (st == "ok" and sx * sx + sy * sy + sz * sz >= rx * rx + ry * ry + rz * rz):
-            px, py, pz = gx, gy, gz  # lands on the goal: no overshoot
-        else:
-            px, py, pz = px + sx, py + sy, pz + sz
-        append((px, py, pz))
-        rx, ry, rz = gx - px, gy - py, gz - pz
-        d_goal = sqrt(rx * rx + ry * ry + rz * rz)
-        if d_goal <= tol:
-            if d_goal > 0.0 and len(points) <= budget:  # the goal is the last point of every reached path
-                append((gx, gy, gz))
-            status, message = Status.REACHED, "goal reached"
-            break
-        if d_goal < best - trap_progress:
-            best, since = d_goal, 0
-        else:
-            since += 1
-            if since >= trap_steps:
-                status = Status.TRAPPED
-                message = (f"trapped: no progress of {trap_progress} m towards the goal in "
-                           f"{trap_steps} steps, {d_goal:.3f} m from it")
-                break
-    pts = np.array(points)
-    times = t0_s + dt * np.arange(pts.shape[0])
-    return PathResult(pts, times, status, pts.shape[0] - 1, stagnations, message)
+    dt, budget = cfg.step_s, cfg.max_steps
+    prm = kernel.params(cfg)
+    pts = np.empty((budget + 2, 3))
+    pts[0] = start
+    n, best, since, stagnations = 1, math.dist(start, goal), 0, 0
+    if not moving:
+        n, best, since, stagnations, code, d_goal = kernel.plan_steps(
+            goal, field.table[None], field.moving, prm, pts, n, best, since, stagnations, budget)
+    else:
+        step, code, d_goal = 0, kernel.RUNNING, best
+        while code == kernel.RUNNING and step < budget:
+            chunk = min(MOVING_CHUNK_STEPS, budget - step)
+            tables = [field.table] if step == 0 else []
+            tables += [prepare(obstacles(t0_s + k * dt)).table for k in range(step + len(tables), step + chunk)]
+            seq = np.stack(tables)
+            n, best, since, stagnations, code, d_goal = kernel.plan_steps(
+                goal, seq, bool(np.any(seq[:, :, kernel.V_X:kernel.V_X + 3] != 0.0)), prm, pts, n, best, since,
+                stagnations, chunk)
+            step += chunk
+    status = Status.BUDGET if code == kernel.RUNNING else STATUS_OF_CODE[code]
+    if status is Status.REACHED:
+        message = "goal reached"
+    elif status is Status.TRAPPED:
+        message = (f"trapped: no progress of {cfg.trap_progress_m} m towards the goal in "
+                   f"{cfg.trap_steps} steps, {d_goal:.3f} m from it")
+    else:
+        message = f"step budget of {budget} steps used up before the goal"
+    points = pts[:n].copy()
+    times = t0_s + dt * np.arange(n)
+    return PathResult(points, times, status, n - 1, stagnations, message)
 
 
 @dataclass(frozen=True)

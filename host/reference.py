@@ -23,13 +23,13 @@ it hardly matters for tracking.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from host.iifds import Status, flow_velocity, prepare
+from host import iifds_scalar as kernel
+from host.iifds import STATUS_OF_CODE, prepare
 from host.planner_config import PlannerConfig
 from vehicle.obstacles import ObstacleSnapshot
 
@@ -125,6 +125,9 @@ class PathReference:
         return ReferenceWindow(pos, vel, yaw, self.step_s, pos[0].copy(), reached, speed_mps=float(v[0]))
 
 
+_NO_OBSTACLES = np.zeros((0, kernel.NCOL))
+
+
 @dataclass
 class _IifdsState:
     carrot: np.ndarray | None = None
@@ -158,74 +161,42 @@ class IifdsReference:
         """Every carrot so far (the replanned path), (M, 3)."""
         return np.array(self._s.history) if self._s.history else np.zeros((0, 3))
 
-    def _velocity(self, p: np.ndarray, f) -> tuple[np.ndarray, Status]:
-        """IIFDS flow at p, speed tapered to reach zero at the goal."""
-        d_goal = float(np.linalg.norm(self.goal_m - p))
-        if d_goal <= 1e-9:
-            return np.zeros(3), Status.AT_GOAL
-        if f is None:
-            u = (self.goal_m - p) * (self.cfg.speed_mps / d_goal)
-            status = Status.OK
-        else:
-            u, status = flow_velocity(p, self.goal_m, f, self.cfg)
-            if status is Status.AT_GOAL:  # inside the planner's tolerance: head straight in
-                u = (self.goal_m - p) * (self.cfg.speed_mps / d_goal)
-        speed = float(np.linalg.norm(u))
-        cap = math.sqrt(2.0 * self.decel * d_goal)
-        if speed > cap:
-            u = u * (cap / speed)
-        return u, status
-
-    def _advance(self, p: np.ndarray, f, dt: float) -> tuple[np.ndarray, np.ndarray, Status]:
-        u, status = self._velocity(p, f)
-        step = u * dt
-        to_goal = self.goal_m - p
-        if step @ step >= to_goal @ to_goal:
-            return self.goal_m.copy(), u, status
-        return p + step, u, status
-
     def update(self, t_s: float, x, obstacles: ObstacleSnapshot | None) -> ReferenceWindow:
         st = self._s
         pos = np.asarray(x, dtype=float)[0:3]
         f = prepare(obstacles) if obstacles is not None and obstacles.count else None
-        if st.carrot is None or not np.all(np.isfinite(st.carrot)):
-            st.carrot = pos.copy() if np.all(np.isfinite(pos)) else (self.start_m if self.start_m is not None
-                                                                      else np.zeros(3)).copy()
+        pos_finite = bool(np.isfinite(pos).all())
+        if st.carrot is None or not np.isfinite(st.carrot).all():
+            st.carrot = pos.copy() if pos_finite else (self.start_m if self.start_m is not None
+                                                       else np.zeros(3)).copy()
             st.t_last = t_s
             if self.start_m is None:
                 self.start_m = st.carrot.copy()
         dt = max(0.0, t_s - st.t_last)
+        carrot_dt = 0.0
         if dt > 0.0:
-            lead = float(np.linalg.norm(st.carrot - pos)) if np.all(np.isfinite(pos)) else 0.0
+            lead = math.dist(st.carrot, pos) if pos_finite else 0.0
             # full speed up to half the allowed lead, then slower, stopped at max_lead_m
             factor = min(1.0, max(0.0, 2.0 * (1.0 - lead / self.max_lead_m)))
-            if factor > 0.0:
-                st.carrot, _, _ = self._advance(st.carrot, f, dt * factor)
+            carrot_dt = dt * factor
             st.t_last = t_s
-        if self.record:
-            st.history.append(st.carrot.copy())
-        # horizon: nodes k = 0..N from the carrot, obstacles extrapolated to t + k step
+        # carrot advance, then horizon nodes k = 0..N from the carrot, obstacles extrapolated to
+        # t + k step: one call of the compiled loop (host/iifds_scalar.py `horizon`, the same
+        # steps as _advance / _velocity)
         nodes = np.empty((self.N + 1, 3))
         vels = np.empty((self.N + 1, 3))
-        p = st.carrot
-        status0 = Status.OK
-        for k in range(self.N + 1):
-            fk = f
-            if f is not None and f.moving and k > 0:
-                fk = dataclasses.replace(f, centers_m=f.centers_m + (k * self.step_s) * f.velocities_mps)
-            nodes[k] = p
-            if k < self.N:
-                p_next, u, status = self._advance(p, fk, self.step_s)
-            else:
-                u, status = self._velocity(p, fk)
-            vels[k] = u
-            if k == 0:
-                status0 = status
-            p = p_next if k < self.N else p
+        carrot = np.array(st.carrot, dtype=float)
+        table, moving = (f.table, f.moving) if f is not None else (_NO_OBSTACLES, False)
+        code = kernel.horizon(carrot, self.goal_m, table, moving, kernel.params(self.cfg), float(self.decel),
+                              carrot_dt, float(self.step_s), float(self.step_s), nodes, vels)
+        st.carrot = carrot
+        if self.record:
+            st.history.append(carrot.copy())
+        status0 = STATUS_OF_CODE[code]
         yaw = self._yaw(nodes, vels)
-        reached = bool(np.all(np.isfinite(pos)) and np.linalg.norm(pos - self.goal_m) <= self.goal_tolerance_m)
+        reached = bool(pos_finite and math.dist(pos, self.goal_m) <= self.goal_tolerance_m)
         return ReferenceWindow(nodes, vels, yaw, self.step_s, nodes[0].copy(), reached,
-                               status=str(status0.value), speed_mps=float(np.linalg.norm(vels[0])))
+                               status=str(status0.value), speed_mps=math.hypot(*vels[0]))
 
     def _yaw(self, nodes, vels) -> np.ndarray:
         if self.yaw_mode == "tangent":

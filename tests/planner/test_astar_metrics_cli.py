@@ -88,7 +88,13 @@ def test_cli_missing_scenario(capsys):
     assert "auvhil plan:" in capsys.readouterr().err
 
 
-def test_cli_unreachable_goal_exits_non_zero(capsys):
+def test_cli_goal_inside_an_obstacle_is_bad_input(capsys):
     rc = main(["plan", "--scenario", "paper-static", "--goal", "2,2,2", "--repeats", "1"])
+    assert rc == 2
+    assert "--goal = (2, 2, 2): inside obstacle 2 at t = 0" in capsys.readouterr().err
+
+
+def test_cli_goal_not_reached_exits_one(capsys):
+    rc = main(["plan", "--scenario", "paper-static", "--goal", "10,10,10", "--param", "max_steps=20", "--repeats", "1"])
     assert rc == 1
-    assert "goal_inside_obstacle" in capsys.readouterr().err
+    assert "budget" in capsys.readouterr().err
