@@ -92,14 +92,18 @@ def fly_scripted(scenario_name: str, thrust_limit_n: float = 40.0) -> RunResult:
 
 
 def simulate(scenario_name: str, mode: str | None = None, duration_s: float | None = None,
-             planner_variant: str | None = None, controller_variant: str | None = None) -> RunResult:
-    """The closed loop of Algorithm 1 in one process: IIFDS every cycle + NMPC + plant."""
+             planner_variant: str | None = None, controller_variant: str | None = None,
+             **controller_overrides) -> RunResult:
+    """The closed loop of Algorithm 1 in one process: IIFDS every cycle + NMPC + plant.
+
+    `controller_overrides` replace ControllerConfig fields (e.g. time_budget_s) after the
+    scenario's [controller] table."""
     from host.controller_config import controller_config_from_scenario
     from host.nmpc import NmpcController
     from host.reference import iifds_reference_for, planner_config_for
 
     scenario = load_scenario(scenario_name)
-    overrides = {"mode": mode} if mode else {}
+    overrides = {"mode": mode, **controller_overrides} if mode else dict(controller_overrides)
     cfg = controller_config_from_scenario(scenario, controller_variant, **overrides)
     controller = NmpcController(scenario.controller_vehicle, cfg, 1.0 / scenario.run.rate_hz)
     reference = iifds_reference_for(scenario, cfg.horizon, controller.prediction_step_s,

@@ -4,12 +4,17 @@
     out = ctrl.compute(x, window)         # every control cycle
     board.write(out.thrust_n)
 
-`compute` never raises for bad numbers: a NaN/inf state or reference, a QP that is not solved
-(infeasible, iteration or time limit), or a non-finite solution gives the fallback, in order
+`compute` never raises for bad numbers: a NaN/inf state or reference, QP data that OSQP must not
+be given (non-finite, l > u, or a diverged prediction: host/sqp.py qp_data_problem; reason
+"QP data invalid: ..."), a QP that is not solved (infeasible, iteration or time limit), or a
+non-finite solution gives the fallback, in order
   1. "fallback_shifted": the previous plan shifted by one control period, for up to
      cfg.fallback_cycles consecutive cycles,
   2. "fallback_neutral": zero thrust on every thruster (the vehicle is slightly buoyant, so
      it drifts up to the surface: the ROV's usual fail-safe).
+When only the shifted plan's data are invalid (its prediction diverged) the cycle is retried
+once from the measured state ("ok", reason "cold start, ..."). After any failed QP the next
+one starts cold (zero duals, the setup's rho: host/sqp.py).
 The output is a host.control_output.ControllerOutput (NmpcOutput adds a few fields).
 The thrust is always finite and clipped to +-thrust_limit_n; `clipped` counts the elements the
 solver asked beyond the limit (by more than CLIP_TOLERANCE_N) in this cycle.
@@ -25,6 +30,7 @@ Formulation and measured choices: docs/CONTROLLER.md.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -48,7 +54,7 @@ class NmpcOutput(ControllerOutput):
     clipped) plus what the NMPC knows about the cycle."""
 
     sqp_iterations: int = 0              # QPs solved this cycle (RTI: 1); IPOPT: its iterations
-    reason: str = ""                     # why a fallback or an early stop happened
+    reason: str = ""                     # why a fallback, an early stop or a cold start happened
     predicted_states: np.ndarray | None = field(default=None, repr=False)  # (N, 12), x_1..x_N
 
     @property
@@ -119,12 +125,16 @@ class NmpcController:
         if reason:
             return self._fallback(t0, reason)
         zref = pr.reference_vector(self._xref)
-        z_init = self._initial_guess(x)
-        try:
-            res: SolveResult = self.solver.solve(x, zref, z_init, self.env, self.max_iterations, t0)
-        except Exception as exc:  # noqa: BLE001 - the loop must never see a solver exception
-            self.solver.reset()
-            res = SolveResult(None, "failed", 0, 0, f"{type(exc).__name__}: {exc}")
+        res = self._solve(x, zref, self._initial_guess(x), t0)
+        if res.data_invalid and self._plan is not None:
+            # The QP data at the shifted plan were rejected (its prediction diverged): try once
+            # from the measured state before falling back, so that a sane state is controlled
+            # again at once instead of after fallback_cycles cycles of the old plan.
+            cold = self._solve(x, zref, self._cold_guess(x), t0)
+            if cold.z is not None:
+                res = dataclasses.replace(cold, reason=f"cold start, the shifted plan gave: {res.reason}")
+            else:
+                res = dataclasses.replace(cold, reason=f"{res.reason}; from the state: {cold.reason}")
         if res.z is None:
             return self._fallback(t0, res.reason, res)
         self._plan = res.z
@@ -135,6 +145,13 @@ class NmpcController:
                           res.iterations, res.reason, states)
 
     # --- pieces -----------------------------------------------------------------------
+    def _solve(self, x: np.ndarray, zref: np.ndarray, z_init: np.ndarray, t0: float) -> SolveResult:
+        try:
+            return self.solver.solve(x, zref, z_init, self.env, self.max_iterations, t0)
+        except Exception as exc:  # noqa: BLE001 - the loop must never see a solver exception
+            self.solver.reset()
+            return SolveResult(None, "failed", 0, 0, f"{type(exc).__name__}: {exc}")
+
     def _state_reference(self, x: np.ndarray, window) -> str:
         """Fill self._xref (N, 12) for x_1..x_N from the window; '' or why it is unusable."""
         pr = self.problem
@@ -171,10 +188,14 @@ class NmpcController:
         return ""
 
     def _initial_guess(self, x: np.ndarray) -> np.ndarray:
-        pr = self.problem
         if self._plan is None:
-            return pr.join(np.tile(x, (pr.N, 1)), np.tile(pr.u_ref, (pr.N, 1)))
+            return self._cold_guess(x)
         return self._shifted(self._plan, x)
+
+    def _cold_guess(self, x: np.ndarray) -> np.ndarray:
+        """The measured state held over the horizon, u_ref on every node."""
+        pr = self.problem
+        return pr.join(np.tile(x, (pr.N, 1)), np.tile(pr.u_ref, (pr.N, 1)))
 
     def _shifted(self, z: np.ndarray, x: np.ndarray | None) -> np.ndarray:
         """The plan moved forward by one control period (linear interpolation between the

@@ -8,8 +8,20 @@ scaled step falls below the tolerance. The QP is in absolute variables (z, not a
 solution is the next iterate.
 
 OSQP 1.x notes (REFERENCES.md): settings are `polishing` / `warm_starting`; P is upper
-triangular; an `Ax` of the wrong length prints an error and changes nothing, so the length is
-checked here before every update.
+triangular. OSQP prints its data errors from C whatever `verbose` says ("ERROR in
+osqp_update_data_vec: Problem data validation." when l > u, "new KKT matrix is not
+quasidefinite" when the refactorisation fails, an error for an `Ax` of the wrong length) and
+then keeps solving with what it has. So `qp_data_problem` checks every update before OSQP sees
+it and a bad one is never passed on: the Ax length, finite q / Ax, l and u not NaN, l <= u as
+OSQP will see them (its Python wrapper clips l to >= -1e30 and u to <= 1e30 only, so an
+equality row with |rhs| > 1e30 becomes l > u), and |Ax|, |rhs| <= QP_DATA_LIMIT: beyond that
+the one-step RK4 prediction has diverged (it does within one 0.1 s step for body velocities of
+a few m/s with rates of 1 rad/s: |F| ~ 1e5 at 3 m/s, 1e30 at 100 m/s) and a KKT matrix with
+entries of 1e8 against the unit ones has a condition number at the end of double precision.
+
+A QP that OSQP ran but did not solve can leave NaN duals and an adapted rho (down to 1e-6) in
+its workspace, and `warm_start(y=None)` keeps those: every later QP then fails too. After a
+failure (or `reset`) the next QP therefore starts from zero duals with the setup's rho.
 """
 
 from __future__ import annotations
@@ -25,6 +37,43 @@ from host.nmpc_problem import HorizonProblem
 
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED
 _INACCURATE = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+_OSQP_INFTY = 1e30        # OSQP's infinity: the Python wrapper clips l and u to it
+QP_DATA_LIMIT = 1e8       # |Ax| and |dynamics rhs| beyond this: the prediction has diverged
+INVALID_DATA = "QP data invalid"   # prefix of every reason from qp_data_problem
+
+
+def qp_data_problem(q: np.ndarray, l: np.ndarray, u: np.ndarray, ax: np.ndarray, nnz: int,
+                    n_dyn: int) -> str:
+    """'' when OSQP may be given this data, else why not (starts with INVALID_DATA).
+
+    n_dyn: the first n_dyn rows are the linearised dynamics, whose l = u = rhs are bounded by
+    QP_DATA_LIMIT like Ax; the other rows' bounds may use +-1e20 for "none"."""
+    if ax.shape != (nnz,):
+        return f"{INVALID_DATA}: Ax has shape {ax.shape}, the pattern {nnz} values"
+    if q.ndim != 1 or l.ndim != 1 or l.shape != u.shape:
+        return f"{INVALID_DATA}: q / l / u shapes {q.shape} {l.shape} {u.shape}"
+    # fast path, a few us: with l <= u (False for NaN), -limit <= l and u <= limit bound the
+    # dynamics rows on both sides; OSQP clips l to >= -1e30 and u to <= 1e30 only.
+    a_max = float(np.abs(ax).max()) if ax.size else 0.0        # NaN propagates, inf > limit
+    if (a_max <= QP_DATA_LIMIT and bool((l <= u).all())
+            and (n_dyn == 0 or (l[:n_dyn].min() >= -QP_DATA_LIMIT and u[:n_dyn].max() <= QP_DATA_LIMIT))
+            and l.max(initial=-np.inf) <= _OSQP_INFTY and u.min(initial=np.inf) >= -_OSQP_INFTY
+            and bool(np.isfinite(q).all())):
+        return ""
+    # something is wrong: say what
+    if not np.all(np.isfinite(q)):
+        return f"{INVALID_DATA}: q not finite"
+    if not np.all(np.isfinite(ax)):
+        return f"{INVALID_DATA}: Ax not finite (the prediction model diverged)"
+    if np.any(np.isnan(l)) or np.any(np.isnan(u)):
+        return f"{INVALID_DATA}: l or u is NaN"
+    d_max = float(max(np.abs(l[:n_dyn]).max(initial=0.0), np.abs(u[:n_dyn]).max(initial=0.0)))
+    if a_max > QP_DATA_LIMIT or d_max > QP_DATA_LIMIT:
+        return (f"{INVALID_DATA}: prediction diverged (|Ax| up to {a_max:.3g}, |rhs| up to "
+                f"{d_max:.3g}, limit {QP_DATA_LIMIT:.0e})")
+    crossed = np.maximum(l, -_OSQP_INFTY) > np.minimum(u, _OSQP_INFTY)   # as OSQP will see them
+    return (f"{INVALID_DATA}: l > u in {int(np.count_nonzero(crossed))} rows"
+            f" (largest |bound| {float(np.max(np.abs(np.concatenate([l[crossed], u[crossed]])))):.3g})")
 
 
 @dataclass
@@ -34,6 +83,7 @@ class SolveResult:
     iterations: int            # SQP iterations (QPs solved)
     qp_iterations: int         # OSQP iterations summed over the QPs
     reason: str = ""           # why it failed or stopped early
+    data_invalid: bool = False  # failed because the QP data were rejected before OSQP saw them
 
 
 class GaussNewtonSqp:
@@ -53,10 +103,19 @@ class GaussNewtonSqp:
                       eps_abs=cfg.qp_eps_abs, eps_rel=cfg.qp_eps_rel, max_iter=cfg.qp_max_iterations,
                       check_termination=cfg.qp_check_termination, time_limit=cfg.time_budget_s,
                       scaling=10, adaptive_rho=True)
+        self.rho0 = float(self.qp.settings.rho)
+        self.y0 = np.zeros(pr.m)
         self.y: np.ndarray | None = None
+        self._cold = True     # next QP: zero duals, the setup's rho (module docstring)
 
     def reset(self) -> None:
+        """Forget the duals; the next QP starts cold (zero duals, the setup's rho)."""
         self.y = None
+        self._cold = True
+
+    def _failed(self, it: int, qp_iters: int, reason: str, data_invalid: bool = False) -> SolveResult:
+        self.reset()
+        return SolveResult(None, "failed", it, qp_iters, reason, data_invalid)
 
     def solve(self, x0: np.ndarray, zref: np.ndarray, z_init: np.ndarray, env: np.ndarray,
               max_iterations: int, t_start: float) -> SolveResult:
@@ -68,25 +127,30 @@ class GaussNewtonSqp:
         budget = cfg.time_budget_s
         for it in range(1, max_iterations + 1):
             a, rhs = pr.linearise_scaled(x0, z, env)
-            if a.shape[0] != pr.nnz or not np.all(np.isfinite(a)) or not np.all(np.isfinite(rhs)):
-                return SolveResult(None, "failed", it - 1, qp_iters, "linearisation not finite")
             self.l[:pr.n_dyn] = rhs
             self.u[:pr.n_dyn] = rhs
+            bad = qp_data_problem(q, self.l, self.u, a, pr.nnz, pr.n_dyn)
+            if bad:   # never given to OSQP: it would print and solve the old data (docstring)
+                return self._failed(it - 1, qp_iters, bad, data_invalid=True)
+            x_ws = z / cs
+            if not np.all(np.isfinite(x_ws)):
+                return self._failed(it - 1, qp_iters, f"{INVALID_DATA}: warm start not finite", True)
             if it == 1:
                 self.qp.update(q=q, l=self.l, u=self.u, Ax=a)
             else:
                 self.qp.update(l=self.l, u=self.u, Ax=a)
-            self.qp.warm_start(x=z / cs, y=self.y)
+            if self._cold:
+                self.qp.update_settings(rho=self.rho0)   # undo what a failed solve adapted
+                self._cold = False
+            self.qp.warm_start(x=x_ws, y=self.y0 if self.y is None else self.y)
             res = self.qp.solve(raise_error=False)
             qp_iters += int(res.info.iter)
             inaccurate = res.info.status_val == _INACCURATE
             if res.info.status_val != _SOLVED and not inaccurate:
-                self.y = None
-                return SolveResult(None, "failed", it, qp_iters, f"QP: {res.info.status}")
+                return self._failed(it, qp_iters, f"QP: {res.info.status}")
             z_new = np.asarray(res.x) * cs
-            if not np.all(np.isfinite(z_new)):
-                self.y = None
-                return SolveResult(None, "failed", it, qp_iters, "QP solution not finite")
+            if not (np.all(np.isfinite(z_new)) and np.all(np.isfinite(res.y))):
+                return self._failed(it, qp_iters, "QP solution not finite")
             step = float(np.max(np.abs(z_new - z) * pr.step_scale))
             z = z_new
             self.y = np.asarray(res.y).copy()

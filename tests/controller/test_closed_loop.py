@@ -8,7 +8,8 @@ from auvhil.runner import simulate
 
 
 def test_pool_closed_loop_reaches_the_goal_without_collision():
-    res = simulate("pool", mode="rti")
+    # Untimed (see test_nmpc.UNTIMED): this test is about tracking, not about the machine.
+    res = simulate("pool", mode="rti", time_budget_s=5.0)
     m, tm = res.metrics, res.timing
     assert m["reached_goal"], m
     assert m["min_clearance_m"] > 0.05, m["min_clearance_m"]          # vehicle centre to sphere surface

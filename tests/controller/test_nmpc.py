@@ -7,6 +7,7 @@ $AUVHIL_CACHE_DIR) and every later controller loads it.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import time
 from pathlib import Path
@@ -18,6 +19,7 @@ import pytest
 from emulator.plant import Plant
 from host.controller_config import ControllerConfig, controller_config, controller_config_from_scenario
 from host.nmpc import STATUSES, NmpcController
+from host.sqp import QP_DATA_LIMIT, GaussNewtonSqp, qp_data_problem
 from host.nmpc_problem import HorizonProblem, hover_thrust
 from host.reference import IifdsReference, PathReference, ReferenceWindow, hold_window, planner_config_for
 from vehicle.config import ConfigError
@@ -43,9 +45,15 @@ PROBLEM_FIELDS = ("horizon", "w1", "w2", "w3", "thrust_limit_n", "prediction_ste
                   "thrust_weight_units", "thrust_reference", "terminal_cost", "state_min", "state_max", "codegen")
 
 
+# The controller's wall-clock budget (OSQP's time_limit) is a real-time guard. On a loaded CI
+# machine it would change what these tests compute, so they set it out of the way; timing is
+# measured by bench/nmpc.py and gated on counts, never asserted here.
+UNTIMED = {"time_budget_s": 5.0}
+
+
 def controller(params, problem=None, **changes):
     """A controller; reuses `problem` (the compiled horizon) when the settings allow it."""
-    cfg = ControllerConfig(**changes)
+    cfg = ControllerConfig(**{**UNTIMED, **changes})
     same = problem is not None and all(getattr(cfg, f) == getattr(problem.cfg, f) for f in PROBLEM_FIELDS)
     return NmpcController(params, cfg, PERIOD, problem if same else None)
 
@@ -193,7 +201,111 @@ def test_nan_state_gives_the_fallback_not_an_exception(params, problem):
     nan_window = dataclasses.replace(w, positions_m=np.full((6, 3), np.nan))
     assert ctrl.compute(x, nan_window).status == "fallback_neutral"
     assert ctrl.compute(x, w).status == "ok"         # and it recovers
-    assert all(o.status in STATUSES for o in seq)
+    assert all(o.reason == "state not finite" for o in seq)  # each fallback says why
+
+
+# --- QP data OSQP must not see (the prediction diverges far from the reference) -----------
+
+
+def _c_output(capfd) -> str:
+    """Everything written to fd 1 and 2 so far, C stdio included (OSQP prints with printf)."""
+    ctypes.CDLL(None).fflush(None)
+    out, err = capfd.readouterr()
+    return out + err
+
+
+def _diverged(v: float, component: int = 6) -> np.ndarray:
+    x = np.zeros(12)
+    x[2] = 0.4
+    x[component] = v
+    return x
+
+
+def test_qp_data_validation_names_each_problem(problem):
+    pr = problem
+    sqp = GaussNewtonSqp(pr, ControllerConfig())
+    z = pr.join(np.tile(_diverged(0.0), (pr.N, 1)), np.tile(pr.u_ref, (pr.N, 1)))
+    a, rhs = pr.linearise_scaled(_diverged(0.0), z, np.zeros(9))
+    q, l, u = np.zeros(pr.nz), sqp.l.copy(), sqp.u.copy()
+    l[:pr.n_dyn] = u[:pr.n_dyn] = rhs
+    check = lambda q=q, l=l, u=u, a=a: qp_data_problem(q, l, u, a, pr.nnz, pr.n_dyn)  # noqa: E731
+    assert check() == ""
+    assert "Ax has shape" in check(a=a[:-1])
+    assert "Ax not finite" in check(a=np.where(np.arange(a.size) == 3, np.nan, a))
+    assert "q not finite" in check(q=np.full(pr.nz, np.inf))
+    big = l.copy()
+    big[0] = 1e31                     # l = u = 1e31: OSQP clips u to 1e30 -> l > u
+    assert "prediction diverged" in check(l=big, u=big.copy())
+    assert "prediction diverged" in check(a=a * (2.0 * QP_DATA_LIMIT))
+    crossed = l.copy()
+    crossed[pr.n_dyn] = 2.0           # a thrust-bound row with l = 2 > u = 1
+    assert "l > u in 1 rows" in check(l=crossed)
+    nan_u = u.copy()
+    nan_u[-1] = np.nan
+    assert "NaN" in check(u=nan_u)
+
+
+def test_diverging_prediction_is_a_fallback_and_osqp_prints_nothing(params, problem, capfd):
+    """At 1e3..1e8 m/s the one-step RK4 prediction reaches |rhs| > 1e30 (OSQP: l > u after its
+    clipping, "ERROR in osqp_update_data_vec: Problem data validation.") and |Ax| ~ 1e100
+    ("new KKT matrix is not quasidefinite"): rejected before OSQP, nothing printed."""
+    ctrl = controller(params, problem, fallback_cycles=2)
+    w = hold_window([0, 0, 0.5], 0.0, 5, problem.dt)
+    assert ctrl.compute(_diverged(0.0), w).status == "ok"
+    _c_output(capfd)
+    outs = [ctrl.compute(_diverged(v), w) for v in (1e3, 1e5, 1e8)]
+    assert [o.status for o in outs] == ["fallback_shifted", "fallback_shifted", "fallback_neutral"]
+    for o in outs:
+        assert o.status in STATUSES and o.failed
+        assert o.reason.startswith("QP data invalid: prediction diverged"), o.reason
+        assert np.all(np.isfinite(o.thrust_n)) and np.max(np.abs(o.thrust_n)) <= 40.0
+    assert _c_output(capfd) == ""
+
+
+def test_controller_recovers_after_a_diverged_solve(params, problem, capfd):
+    """A QP that OSQP ran on diverged data left NaN duals and rho = 1e-6 in its workspace, and
+    every later QP failed, even after reset(). The next valid QP must solve again."""
+    ctrl = controller(params, problem, time_budget_s=1.0)
+    w = hold_window([0, 0, 0.5], 0.0, 5, problem.dt)
+    assert ctrl.compute(_diverged(0.0), w).status == "ok"
+    far = ctrl.compute(_diverged(1e8, 8), w)
+    assert far.failed and np.all(np.isfinite(far.thrust_n))
+    outs = [ctrl.compute(_diverged(0.0), w) for _ in range(3)]
+    assert [o.status for o in outs] == ["ok"] * 3, [o.reason for o in outs]
+    assert _c_output(capfd) == ""
+
+
+def test_a_failed_qp_leaves_no_poisoned_warm_start(problem):
+    """What a diverged OSQP solve leaves behind (NaN duals, rho adapted to its minimum 1e-6,
+    measured) is cleared by the failure path: the next QP starts cold and solves."""
+    pr = problem
+    sqp = GaussNewtonSqp(pr, ControllerConfig(time_budget_s=1.0))
+    x = _diverged(0.0)
+    zref = pr.reference_vector(np.tile(x, (pr.N, 1)))
+    z0 = pr.join(np.tile(x, (pr.N, 1)), np.tile(pr.u_ref, (pr.N, 1)))
+    assert sqp.solve(x, zref, z0, np.zeros(9), 1, time.perf_counter()).status == "ok"
+    sqp.qp.warm_start(x=np.full(pr.nz, np.nan), y=np.full(pr.m, np.nan))
+    sqp.qp.update_settings(rho=1e-6)
+    sqp.reset()                        # what every failure does
+    res = sqp.solve(x, zref, z0, np.zeros(9), 1, time.perf_counter())
+    assert res.status == "ok", res.reason
+
+
+def test_a_diverged_plan_is_replaced_by_a_cold_start(params, problem, capfd):
+    """The shifted plan is where the QP is linearised: if its prediction has diverged (a bad
+    previous solve) but the measured state is sane, the controller starts again from the state
+    in the same cycle instead of flying the old plan for fallback_cycles cycles."""
+    ctrl = controller(params, problem, time_budget_s=1.0)
+    w = hold_window([0, 0, 0.5], 0.0, 5, problem.dt)
+    assert ctrl.compute(_diverged(0.0), w).status == "ok"
+    states, inputs = problem.split(ctrl._plan)
+    ctrl._plan = problem.join(np.tile(_diverged(100.0), (problem.N, 1)), inputs)
+    out = ctrl.compute(_diverged(0.0), w)
+    assert out.status == "ok" and "prediction diverged" in out.reason, out.reason
+    fresh = controller(params, problem, time_budget_s=1.0).compute(_diverged(0.0), w)
+    np.testing.assert_allclose(out.thrust_n, fresh.thrust_n, atol=1e-3)   # as from a cold start
+    assert np.all(np.abs(out.predicted_states[:, 6:12]) < 1.0)
+    assert _c_output(capfd) == ""
 
 
 def test_infeasible_qp_is_a_counted_fallback(params):
