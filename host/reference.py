@@ -151,10 +151,20 @@ class IifdsReference:
         self.start_m = None if start_m is None else np.asarray(start_m, dtype=float)
         self.record = record
         self.reset()
+        self._load_kernels()
 
     def reset(self) -> None:
         self._s = _IifdsState()
         self._yaw_prev = None
+
+    def _load_kernels(self) -> None:
+        """Call the compiled kernels once now, with the argument types of a real cycle: loading
+        them from numba's cache takes ~0.25 s, which belongs to set-up, not to cycle 0."""
+        one = np.zeros((1, 3))
+        prepare(ObstacleSnapshot(one, one, np.ones((1, 3)), np.ones((1, 3))))
+        kernel.horizon(self.goal_m.copy(), self.goal_m, _NO_OBSTACLES, False, kernel.params(self.cfg),
+                       float(self.decel), 0.0, float(self.step_s), float(self.step_s),
+                       np.empty((self.N + 1, 3)), np.empty((self.N + 1, 3)))
 
     @property
     def points_m(self) -> np.ndarray:
