@@ -76,10 +76,11 @@ def run(args: argparse.Namespace) -> int:
     from host.planner_config import configs_from_table
     from vehicle.config import ConfigError
     from vehicle.obstacles import snapshot
-    from vehicle.scenario import check_waypoint, fmt_point, load_scenario
+    from auvhil.runner import load_checked
+    from vehicle.scenario import check_waypoint, fmt_point
 
     try:
-        scn = load_scenario(args.scenario)
+        scn = load_checked(args.scenario)
         table = scn.planner_table(args.variant)
         table.update(_parse_params(args.param, "--param"))
         astar_table = dict(table.get("astar", {}))

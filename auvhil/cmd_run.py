@@ -32,4 +32,4 @@ def run(args: argparse.Namespace) -> int:
     print_summary(result)
     for path in write_outputs(result, out):
         print(f"wrote {path}")
-    return 0 if result.metrics["reached_goal"] else 1
+    return 0 if result.succeeded else 1

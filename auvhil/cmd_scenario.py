@@ -18,19 +18,19 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from vehicle.config import ConfigError
-    from vehicle.scenario import SCENARIO_DIR, fmt_point, load_scenario
+    from auvhil.runner import load_checked
+    from vehicle.scenario import SCENARIO_DIR, fmt_point
 
     if args.action == "list":
         for path in sorted(SCENARIO_DIR.glob("*.toml")):
             try:
-                scn = load_scenario(path)
+                scn = load_checked(path)
                 print(f"{path.stem:16s} {scn.description.splitlines()[0] if scn.description else ''}")
             except ConfigError as exc:
                 print(f"{path.stem:16s} INVALID: {exc}")
         return 0
     try:
-        scn = load_scenario(args.scenario)
-        _check_host_sections(scn)
+        scn = load_checked(args.scenario)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -41,18 +41,3 @@ def run(args: argparse.Namespace) -> int:
     print(f"  plant {scn.plant_vehicle.name}; controller model {scn.controller_vehicle.name}")
     print(f"  {scn.run.duration_s} s at {scn.run.rate_hz} Hz, seed {scn.run.seed}")
     return 0
-
-
-def _check_host_sections(scn) -> None:
-    """The planner and controller sections belong to host/; validate them with host's own readers."""
-    from host.controller_config import controller_config
-    from host.planner_config import configs_from_table
-
-    for variant in (None, *scn.planner_variants):
-        configs_from_table(scn.planner_table(variant), f"{scn.path} [planner{_variant(variant)}]")
-    for variant in (None, *scn.controller_variants):
-        controller_config(scn.controller_table(variant), f"{scn.path} [controller{_variant(variant)}]")
-
-
-def _variant(name: str | None) -> str:
-    return f".variants.{name}" if name else ""

@@ -18,7 +18,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
     import sys
 
     from auvhil.runner import print_summary, simulate, writable_dir, writable_file, write_outputs
@@ -33,8 +32,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     print_summary(result)
     if json_path:
-        json_path.write_text(json.dumps(result.summary(), indent=2) + "\n")
+        json_path.write_text(result.summary_json())
     if plot_dir:
         for path in write_outputs(result, plot_dir):
             print(f"wrote {path}")
-    return 0 if result.metrics["reached_goal"] else 1
+    return 0 if result.succeeded else 1

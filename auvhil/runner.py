@@ -24,6 +24,24 @@ from vehicle.scenario import Scenario, load_scenario
 MAX_DURATION_S = 3600.0
 
 
+def load_checked(scenario_name) -> Scenario:
+    """A scenario with every section validated, the host's planner and controller tables (and
+    all their variants) included: every command accepts and refuses the same files."""
+    from host.controller_config import controller_config
+    from host.planner_config import configs_from_table
+
+    scn = load_scenario(scenario_name)
+    for variant in (None, *scn.planner_variants):
+        configs_from_table(scn.planner_table(variant), f"{scn.path} [planner{_variant(variant)}]")
+    for variant in (None, *scn.controller_variants):
+        controller_config(scn.controller_table(variant), f"{scn.path} [controller{_variant(variant)}]")
+    return scn
+
+
+def _variant(name: str | None) -> str:
+    return f".variants.{name}" if name else ""
+
+
 def check_duration(duration_s: float, period_s: float) -> None:
     """A run covers at least one control period and at most an hour of simulated time."""
     if not (period_s <= duration_s <= MAX_DURATION_S):
@@ -61,8 +79,19 @@ class RunResult:
     samples_s: dict
     thrust_limit_n: float
 
+    @property
+    def succeeded(self) -> bool:
+        """Reached the goal, never inside an obstacle, state finite throughout."""
+        m = self.metrics
+        return bool(m["reached_goal"] and not m["collision_cycles"] and m["state_finite"])
+
     def summary(self) -> dict:
-        return {"scenario": self.scenario.name, "mode": self.mode, **self.metrics, "timing": self.timing}
+        return {"scenario": self.scenario.name, "mode": self.mode, "succeeded": self.succeeded, **self.metrics,
+                "timing": self.timing}
+
+    def summary_json(self) -> str:
+        """Strict JSON (no Infinity or NaN: they become null)."""
+        return json.dumps(_finite_or_null(self.summary()), indent=2, allow_nan=False) + "\n"
 
 
 def run_closed_loop(scenario: Scenario, reference, controller, thrust_limit_n: float,
@@ -85,7 +114,7 @@ def fly_scripted(scenario_name: str, thrust_limit_n: float = 40.0) -> RunResult:
 
     if not (math.isfinite(thrust_limit_n) and thrust_limit_n > 0):
         raise ConfigError(f"thrust limit {thrust_limit_n!r} N: must be a positive number")
-    scenario = load_scenario(scenario_name)
+    scenario = load_checked(scenario_name)
     controller = ScriptedThrust(scenario.controller_vehicle.allocation, thrust_limit_n)
     return run_closed_loop(scenario, HereReference(), controller, thrust_limit_n, controller.duration_s,
                            "scripted", settle_s=float("inf"))
@@ -102,13 +131,23 @@ def simulate(scenario_name: str, mode: str | None = None, duration_s: float | No
     from host.nmpc import NmpcController
     from host.reference import iifds_reference_for, planner_config_for
 
-    scenario = load_scenario(scenario_name)
+    scenario = load_checked(scenario_name)
     overrides = {"mode": mode, **controller_overrides} if mode else dict(controller_overrides)
     cfg = controller_config_from_scenario(scenario, controller_variant, **overrides)
     controller = NmpcController(scenario.controller_vehicle, cfg, 1.0 / scenario.run.rate_hz)
     reference = iifds_reference_for(scenario, cfg.horizon, controller.prediction_step_s,
                                     planner_config_for(scenario, planner_variant))
     return run_closed_loop(scenario, reference, controller, cfg.thrust_limit_n, duration_s, f"nmpc-{cfg.mode}")
+
+
+def _finite_or_null(value):
+    if isinstance(value, dict):
+        return {k: _finite_or_null(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_null(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def print_summary(result: RunResult) -> None:
@@ -120,7 +159,10 @@ def print_summary(result: RunResult) -> None:
         + (f" at t = {m['time_to_goal_s']:.2f} s" if m["time_to_goal_s"] is not None else "")
         + f"; final distance {m['final_distance_to_goal_m']:.3f} m",
         f"path length       {m['path_length_m']:.3f} m flown, {m['planned_path_length_m']:.3f} m planned",
-        f"min clearance     {m['min_clearance_m']:.3f} m (vehicle centre to obstacle surface)",
+        "min clearance     " + ("no obstacles" if m["min_clearance_m"] is None else
+                                f"{m['min_clearance_m']:.3f} m (vehicle centre to obstacle surface)"),
+        "collisions        " + (f"{m['collision_cycles']} cycles inside an obstacle, first at "
+                                f"t = {m['first_collision_s']:.2f} s" if m["collision_cycles"] else "none"),
         f"cross-track       rms {m['cross_track_m']['rms'] * 1e3:.2f} mm, max {m['cross_track_m']['max'] * 1e3:.2f} mm",
         f"reference error   rms {m['reference_error_m']['rms'] * 1e3:.2f} mm, "
         f"max {m['reference_error_m']['max'] * 1e3:.2f} mm",
@@ -141,7 +183,7 @@ def write_outputs(result: RunResult, out_dir: str | Path, plots: bool = True) ->
     from auvhil.plots import plot_run
 
     out = writable_dir(out_dir)
-    (out / "summary.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
+    (out / "summary.json").write_text(result.summary_json())
     np.savez_compressed(out / "trace.npz", **result.trace)
     files = [out / "summary.json", out / "trace.npz"]
     if plots:

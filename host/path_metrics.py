@@ -64,16 +64,40 @@ def clearance(points_m: np.ndarray, obstacles: ObstacleSnapshot | Callable[[floa
         rel = points[:, None, :] - obstacles.centers_m[None]
         g = np.sum((rel / obstacles.axes_m[None]) ** 2, axis=2)
         norm = np.linalg.norm(rel, axis=2)
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):  # the centre itself: masked below
             d = np.where(norm > 0, norm * (1.0 - 1.0 / np.sqrt(g)), -np.min(obstacles.axes_m, axis=1)[None])
         return d.min(axis=1)
     return np.array([float(np.min(surface_distance(p, s))) for p, s in zip(points, snaps)])
 
 
+CLEARANCE_SPACING_M = 0.05
+
+
+def densify(points_m: np.ndarray, times_s: np.ndarray | None, spacing_m: float = CLEARANCE_SPACING_M):
+    """Points (and times) with every segment longer than `spacing_m` split evenly, so that a
+    clearance check between a path's points cannot step over an obstacle."""
+    points = np.atleast_2d(np.asarray(points_m, dtype=float))
+    if points.shape[0] < 2:
+        return points, times_s
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    pieces = np.maximum(1, np.ceil(seg / spacing_m).astype(int))
+    if np.all(pieces == 1):
+        return points, times_s
+    frac = np.concatenate([np.arange(n) / n for n in pieces] + [np.zeros(1)])
+    start = np.concatenate([np.repeat(np.arange(len(seg)), pieces), [len(seg) - 1]])
+    frac[-1] = 1.0
+    dense = points[start] + frac[:, None] * (points[start + 1] - points[start])
+    if times_s is None:
+        return dense, None
+    t = np.asarray(times_s, dtype=float)
+    return dense, t[start] + frac * (t[start + 1] - t[start])
+
+
 def summarize(points_m: np.ndarray, obstacles, times_s: np.ndarray | None = None) -> PathMetrics:
     points = np.atleast_2d(np.asarray(points_m, dtype=float))
     angles = direction_angles_deg(points)
-    clear = clearance(points, obstacles, times_s)
+    dense, dense_t = densify(points, times_s)
+    clear = clearance(dense, obstacles, dense_t)
     return PathMetrics(
         points=int(points.shape[0]),
         length_m=path_length(points),

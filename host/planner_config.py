@@ -28,10 +28,10 @@ class PlannerConfig:
                                 "pi/2 = over/under (y' = t2)", min=-3.141592653589793, max=3.141592653589793)
     lambda_: float = setting(5.0, "Dynamic reaction coefficient lambda of eq. (29) (> 0)", key="lambda",
                              min=0.0, exclusive_min=True)
-    speed_mps: float = setting(1.0, "Confluence speed V of eq. (14), m/s", min=0.0, exclusive_min=True)
+    speed_mps: float = setting(1.0, "Confluence speed V of eq. (14), m/s", min=0.0, exclusive_min=True, max=10.0)
     step_s: float = setting(0.05, "Integration step Delta_t of eq. (32) for whole-path planning, s (0.05 s "
                                    "at V = 1 m/s reproduces the direction angles of Table 2)",
-                            min=0.0, exclusive_min=True)
+                            min=0.0, exclusive_min=True, max=1.0)
     adaptation: str = setting("surface", "rho_k/sigma_k law: 'surface' = eqs. (21-22) with d(P, O_k) the "
                                          "distance to the obstacle surface (the paper's text), 'centre' = the "
                                          "same with the distance to the centre, 'constant' = rho0, sigma0",
@@ -41,14 +41,15 @@ class PlannerConfig:
                                              "tends to 0 at the surface and near the goal", min=0.0,
                                        exclusive_min=True)
     speed_cap: float = setting(5.0, "Cap on |u_bar| as a multiple of V (moving obstacles can ask for more)",
-                               min=1.0)
+                               min=1.0, max=100.0)
     ignore_when_leaving: bool = setting(False, "Use M_k = I while moving away from obstacle k "
                                                "(n_k . (u - v_k) >= 0), as one public implementation does")
     goal_tolerance_m: float = setting(0.05, "Goal reached within this distance; the path ends exactly on "
-                                           "the goal", min=0.0, exclusive_min=True)
-    max_steps: int = setting(5000, "Step budget for whole-path planning; exhausted -> status 'budget'", min=1)
+                                           "the goal", min=0.0, exclusive_min=True, max=2.0)
+    max_steps: int = setting(5000, "Step budget for whole-path planning; exhausted -> status 'budget'", min=1,
+                             max=1_000_000)
     trap_steps: int = setting(100, "Trap detection K: no progress for this many steps -> status 'trapped'",
-                              min=2)
+                              min=2, max=1_000_000)
     trap_progress_m: float = setting(0.05, "Progress that resets the trap counter: the best distance to the "
                                            "goal must shrink by this much within trap_steps", min=0.0)
     stagnation_ratio: float = setting(1e-3, "|u_bar| < ratio * V counts as a stagnation point", min=0.0,

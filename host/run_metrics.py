@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vehicle.obstacles import min_clearance
+from vehicle.obstacles import clearances
 
 
 def distance_to_polyline(points_m: np.ndarray, polyline_m: np.ndarray, chunk: int = 512) -> np.ndarray:
@@ -55,6 +55,8 @@ def run_metrics(trace: dict, obstacles, goal_m: np.ndarray, goal_tolerance_m: fl
     cross = distance_to_polyline(pos[:end], ref[:end]) if end else np.zeros(0)
     ref_err = np.linalg.norm(pos[:end] - ref[:end], axis=1) if end else np.zeros(0)
     finite = bool(np.all(np.isfinite(x)))
+    clear = clearances(pos, obstacles, t) if finite else np.full(len(pos), -np.inf)
+    inside = np.nonzero(clear < 0)[0]
     return {
         "reached_goal": bool(reached.size),
         "time_to_goal_s": float(t[reached[0]]) if reached.size else None,
@@ -62,7 +64,9 @@ def run_metrics(trace: dict, obstacles, goal_m: np.ndarray, goal_tolerance_m: fl
         "duration_s": float(t[-1]) if len(t) else 0.0,
         "path_length_m": path_length(pos[:end]),
         "planned_path_length_m": path_length(ref[:end]),
-        "min_clearance_m": min_clearance(pos, obstacles, t) if finite else float("-inf"),
+        "min_clearance_m": float(np.min(clear)) if clear.size and np.isfinite(np.min(clear)) else None,
+        "collision_cycles": int(inside.size),
+        "first_collision_s": float(t[inside[0]]) if inside.size else None,
         "cross_track_m": _stats(cross),
         "reference_error_m": _stats(ref_err),
         "state_finite": finite,

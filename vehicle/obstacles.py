@@ -272,20 +272,23 @@ def _gamma_along(s: np.ndarray, rel: np.ndarray, obs: ObstacleSnapshot) -> np.nd
     return np.sum(scaled ** (2.0 * obs.exponents), axis=1)
 
 
-def min_clearance(points_m: np.ndarray, obstacles, times_s: np.ndarray | None = None) -> float:
-    """Smallest surface distance over a path (N, 3) and all obstacles (m; negative = collision).
+def clearances(points_m: np.ndarray, obstacles, times_s: np.ndarray | None = None) -> np.ndarray:
+    """Smallest surface distance of each point (N, 3) to any obstacle (m; negative = inside).
 
     `obstacles` is a tuple of `Obstacle`; with `times_s` each point is checked against the
     obstacles where they are at that time (moving obstacles), else at t = 0.
     """
     points = np.atleast_2d(points_m)
     if not obstacles or points.shape[0] == 0:
-        return float("inf")
+        return np.full(points.shape[0], np.inf)
     times = np.zeros(points.shape[0]) if times_s is None else np.asarray(times_s, dtype=float)
     static = all(not o.is_moving for o in obstacles)
     snap0 = snapshot(obstacles, 0.0)
-    best = np.inf
-    for point, t in zip(points, times):
-        snap = snap0 if static else snapshot(obstacles, float(t))
-        best = min(best, float(np.min(surface_distance(point, snap))))
-    return best
+    return np.array([float(np.min(surface_distance(point, snap0 if static else snapshot(obstacles, float(t)))))
+                     for point, t in zip(points, times)])
+
+
+def min_clearance(points_m: np.ndarray, obstacles, times_s: np.ndarray | None = None) -> float:
+    """Smallest surface distance over a path (m; negative = collision); inf with no obstacles."""
+    c = clearances(points_m, obstacles, times_s)
+    return float(np.min(c)) if c.size else float("inf")

@@ -57,8 +57,8 @@ class Hydrodynamics:
 @dataclass(frozen=True)
 class ThrusterModel:
     time_constant_s: float = setting(0.0, "First-order thruster lag (0 = none)", min=0.0)
-    max_forward_n: float = setting(51.5, "Largest forward thrust (T200 at 16 V: 5.25 kgf)", min=0.0)
-    max_reverse_n: float = setting(39.9, "Largest reverse thrust magnitude (T200 at 16 V: 4.07 kgf)", min=0.0)
+    max_forward_n: float = setting(51.5, "Largest forward thrust (T200 at 16 V: 5.25 kgf)", min=0.0, exclusive_min=True)
+    max_reverse_n: float = setting(39.9, "Largest reverse thrust magnitude (T200 at 16 V: 4.07 kgf)", min=0.0, exclusive_min=True)
 
 
 @dataclass(frozen=True)

@@ -81,8 +81,10 @@ class ObstacleEntry:
     half_sizes_m: Vec3 = setting((0.5, 0.5, 0.5), "Cuboid half sizes (m)", length=3, min=0.0)
     exponent: float | None = setting(None, "Shape exponent override (r, or p = q = r for a cuboid)", min=0.5)
     motion: str = setting("static", "Motion law", choices=("static", "linear", "paper-sinusoid", "bouncing"))
-    velocity_mps: Vec3 = setting((0.0, 0.0, 0.0), "Velocity for linear and bouncing motion", length=3)
-    omega_radps: float = setting(1.0, "Angular rate of the paper's sinusoidal motion", min=0.0, exclusive_min=True)
+    velocity_mps: Vec3 = setting((0.0, 0.0, 0.0), "Velocity for linear and bouncing motion (m/s)", length=3,
+                                 min=-20.0, max=20.0)
+    omega_radps: float = setting(1.0, "Angular rate of the paper's sinusoidal motion", min=0.0, exclusive_min=True,
+                                 max=100.0)
 
     def build(self, index: int, tank: Tank | None, where: str) -> ob.Obstacle:
         shapes = {

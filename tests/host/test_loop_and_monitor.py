@@ -81,3 +81,22 @@ def test_board_counts_commands_beyond_the_thrusters_range():
     board.write(np.array([-40.0, 40.0, 0, 0, 0, 0, 0, 60.0]))  # T200: -39.9 .. +51.5 N
     assert board.saturated_outputs == 2
     assert board.state.thrust_n[0] == pytest.approx(-39.9, abs=0.05)
+
+
+def test_run_metrics_count_collisions_and_write_strict_json():
+    import json
+
+    from host.run_metrics import run_metrics
+    from vehicle import obstacles as ob
+
+    sphere = (ob.Obstacle("s", ob.sphere(0.5), (2.0, 0.0, 0.0)),)
+    t = np.arange(41) * 0.1
+    x = np.zeros((41, 12))
+    x[:, 0] = t            # straight through the sphere at 1 m/s
+    trace = {"time_s": t, "x": x, "reference_m": x[:, 0:3], "stop_reason": np.asarray("goal")}
+    m = run_metrics(trace, sphere, np.array([4.0, 0, 0]), 0.05)
+    assert m["reached_goal"] and m["collision_cycles"] == 9 and m["first_collision_s"] == pytest.approx(1.6)
+    assert m["min_clearance_m"] == pytest.approx(-0.5)
+    none = run_metrics(trace, (), np.array([4.0, 0, 0]), 0.05)
+    assert none["min_clearance_m"] is None and none["collision_cycles"] == 0
+    json.dumps(none, allow_nan=False)

@@ -98,3 +98,19 @@ def test_cli_goal_not_reached_exits_one(capsys):
     rc = main(["plan", "--scenario", "paper-static", "--goal", "10,10,10", "--param", "max_steps=20", "--repeats", "1"])
     assert rc == 1
     assert "budget" in capsys.readouterr().err
+
+
+def test_clearance_is_checked_between_points():
+    from host.path_metrics import densify, summarize
+    from vehicle.obstacles import ObstacleSnapshot
+
+    sphere = ObstacleSnapshot.spheres([[1.0, 0.0, 0.0]], [0.3])
+    m = summarize(np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]]), sphere)  # both ends outside
+    assert m.min_clearance_m == pytest.approx(-0.3, abs=0.03)
+    dense, t = densify(np.array([[0.0, 0, 0], [1.0, 0, 0]]), np.array([0.0, 2.0]), 0.25)
+    assert len(dense) == 5 and np.allclose(t, [0, 0.5, 1.0, 1.5, 2.0])
+
+
+def test_cli_refuses_a_step_that_would_jump_obstacles(capsys):
+    assert main(["plan", "--scenario", "pool", "--param", "step_s=1e300"]) == 2
+    assert "step_s = 1e+300: must be <= 1.0" in capsys.readouterr().err
