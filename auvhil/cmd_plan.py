@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     from host.planner_config import configs_from_table
     from vehicle.config import ConfigError
     from vehicle.obstacles import snapshot
-    from auvhil.runner import load_checked
+    from auvhil.runner import load_checked, writable_file
     from vehicle.scenario import check_waypoint, fmt_point
 
     try:
@@ -97,6 +97,9 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--repeats must be >= 1")
         if args.plot and Path(args.plot).suffix.lower() not in _PLOT_SUFFIXES:
             raise ValueError(f"--plot {args.plot}: expected a file name ending in {', '.join(_PLOT_SUFFIXES)}")
+        for out in (args.json, args.plot):
+            if out:
+                writable_file(out)
     except (ConfigError, ValueError, OSError) as exc:
         print(f"auvhil plan: {exc}", file=sys.stderr)
         return 2
