@@ -10,7 +10,14 @@ from pathlib import Path
 
 HELP = "host <-> board wire protocol: decode captures, check vectors, show spec and budget"
 
-_HEX_TEXT = re.compile(rb"^(?:\s|0x|0X|[0-9a-fA-F]|[:,-])*$")
+# Hex text: hex digits, optionally 0x/0X-prefixed, separated by whitespace and ':,-'. Checked by
+# looking for one character that cannot occur: linear, no per-character regex state (a pattern
+# like ^(?:\s|0x|[0-9a-f]|...)*$ keeps a backtracking entry per character: GBs on a big capture).
+_NOT_HEX_TEXT = re.compile(rb"[^0-9a-fA-FxX\s:,-]|(?<!0)[xX]")
+_HEX_SEPARATORS = b" \t\n\r\x0b\x0c:,-"  # what \s matches in a bytes pattern, and ':,-'
+# Printable ASCII lines: a text log (candump, Vector ASC, CSV, TRC), not a binary capture.
+_NOT_TEXT = re.compile(rb"[^\x20-\x7e\t\r\n]")
+_FEED_CHUNK = 1 << 16  # bytes per StreamDecoder.feed: the decoded messages are printed as they come
 # candump -l / -L: "(1700000000.123456) can0 110#0102..."; plain candump output is accepted too.
 _CANDUMP = re.compile(r"^\s*(?:\((?P<ts>[0-9.]+)\)\s+)?(?:\S+\s+)?(?P<id>[0-9A-Fa-f]{1,8})#(?P<data>[0-9A-Fa-f]*)\s*$")
 # Read with python-can's LogReader, chosen by the file's suffix.
@@ -43,15 +50,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     vectors.add_argument("--path", type=Path, help="vector file (default protocol/vectors.json)")
 
     encode = sub.add_parser("encode", help="encode one message, e.g. encode ARM action=1")
+    _add_encode_options(encode)
     encode.add_argument("name", help="message name, e.g. STATE")
-    encode.add_argument("fields", nargs="*", metavar="FIELD=VALUE")
-    encode.add_argument("--seq", type=int, default=0)
-    encode.add_argument("--sender", choices=("host", "board"), help="for HELLO, HEARTBEAT, ACK on CAN")
+    # REMAINDER, re-parsed in _encode with parse_intermixed_args: the options may come after or
+    # between the fields ("encode ARM --seq 3 action=1"), which a nargs="*" positional refuses.
+    encode.add_argument("fields", nargs=argparse.REMAINDER, metavar="FIELD=VALUE",
+                        help="field values (an enum also by name); fields left out are 0")
 
     sub.add_parser("spec", help="print the message table and field layouts")
     sub.add_parser("budget", help="print the serial bandwidth budget")
     generate = sub.add_parser("generate", help="rewrite protocol/auvhil.dbc and the tables in docs/PROTOCOL.md")
     generate.add_argument("--check", action="store_true", help="exit 1 if they are out of date")
+
+
+def _add_encode_options(parser: argparse.ArgumentParser, seq: int = 0, sender: str | None = None) -> None:
+    parser.add_argument("--seq", type=int, default=seq)
+    parser.add_argument("--sender", choices=("host", "board"), default=sender,
+                        help="for HELLO, HEARTBEAT, ACK on CAN")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,14 +96,25 @@ def _shorten(text: str, limit: int = 40) -> str:
     return repr(text if len(text) <= limit else text[:limit] + "...")
 
 
+def _is_hex_text(text: bytes) -> bool:
+    return _NOT_HEX_TEXT.search(text) is None
+
+
 def _hex_to_bytes(text: bytes) -> tuple[bytes, int]:
-    """The bytes of hex text, and how many trailing digits were dropped (0 or 1)."""
-    cleaned = re.sub(rb"0[xX]|[\s:,-]", b"", text)
-    dropped = len(cleaned) % 2
+    """The bytes of hex text (see `_is_hex_text`), and how many trailing digits were dropped (0 or 1).
+
+    Peak memory: about three copies of the text, each freed as soon as the next exists. Not
+    re.sub: it keeps a list entry per match, 40x the text for "0xA5 0x5A ...".
+    In hex text every x follows a 0, so removing the "0x" pairs, then the "0X" pairs, is exact.
+    """
+    digits = text.replace(b"0x", b"").replace(b"0X", b"").translate(None, _HEX_SEPARATORS)
+    dropped = len(digits) % 2
     if dropped:
         print("note: odd number of hex digits, last digit ignored", file=sys.stderr)
-        cleaned = cleaned[:-1]
-    return bytes.fromhex(cleaned.decode()), dropped
+        digits = digits[:-1]
+    digits_text = digits.decode("ascii")
+    del digits
+    return bytes.fromhex(digits_text), dropped
 
 
 def _print_counters(counters: dict[str, int]) -> None:
@@ -114,21 +140,47 @@ def _decode_serial(args: argparse.Namespace, raw: bytes) -> int:
     from protocol.codec import describe
     from protocol.framing import REJECT_REASONS, StreamDecoder
 
-    if args.hex is not None and not _HEX_TEXT.match(raw):
+    is_hex = args.hex is not None or (not args.binary and _is_hex_text(raw))
+    if args.hex is not None and not _is_hex_text(raw):
         # Given explicitly as hex: never fall back to decoding the text as raw bytes.
         raise InputError(f"not a hex string: {_shorten(args.hex)}")
     dropped = 0
-    if args.hex is not None or (not args.binary and _HEX_TEXT.match(raw)):
+    if is_hex:
         data, dropped = _hex_to_bytes(raw)
     else:
         data = raw
     decoder = StreamDecoder()
-    for received in decoder.feed(data) + decoder.flush():
-        print(f"seq={received.seq:<3} {received.seq_event.value:<9} {describe(received.message)}")
+    with memoryview(data) as view:
+        for start in range(0, len(view), _FEED_CHUNK):
+            _print_serial(decoder.feed(view[start : start + _FEED_CHUNK]), describe)
+    _print_serial(decoder.flush(), describe)
     counters = decoder.all_counters()
     _print_counters(counters)
+    nothing_found = counters["frames_ok"] == 0
+    if nothing_found:
+        _warn_no_frames(args, raw, is_hex)
     rejected = sum(counters[r] for r in REJECT_REASONS) + counters["bytes_discarded"] + dropped
-    return 1 if args.strict and rejected else 0
+    return 1 if args.strict and (rejected or nothing_found) else 0
+
+
+def _print_serial(received_messages: list, describe) -> None:
+    for received in received_messages:
+        print(f"seq={received.seq:<3} {received.seq_event.value:<9} {describe(received.message)}")
+
+
+def _source(args: argparse.Namespace) -> str:
+    return args.input if args.hex is None and args.input not in (None, "-") else "the input"
+
+
+def _warn_no_frames(args: argparse.Namespace, raw: bytes, is_hex: bool) -> None:
+    """Say that a serial decode found no frame, and guess why."""
+    if not raw.strip():
+        hint = " (it is empty)"
+    elif not is_hex and (_NOT_TEXT.search(raw, 0, 1 << 16) is None or _can_log_suffix(args) in _PYTHON_CAN_LOGS):
+        hint = " (is it a CAN log? use --can)"
+    else:
+        hint = ""
+    print(f"warning: no frames found in {_source(args)}{hint}", file=sys.stderr)
 
 
 def _can_frames(args: argparse.Namespace, raw: bytes) -> tuple[list[tuple[int, bytes, float]], int]:
@@ -196,8 +248,7 @@ def _decode_can(args: argparse.Namespace, raw: bytes) -> int:
     if nothing_read:
         suffix = _can_log_suffix(args)
         how = f"format guessed from the suffix {suffix}" if suffix in _PYTHON_CAN_LOGS else "read as candump text"
-        source = args.input if args.hex is None and args.input not in (None, "-") else "the input"
-        print(f"warning: no CAN frames read from {source} ({how})", file=sys.stderr)
+        print(f"warning: no CAN frames read from {_source(args)} ({how})", file=sys.stderr)
     for can_id, data, timestamp in frames:
         for received in reassembler.feed(can_id, data, timestamp or None):
             print(f"{timestamp:.6f} seq={received.seq:<3} {received.seq_event.value:<9} "
@@ -231,29 +282,70 @@ def _vectors(args: argparse.Namespace) -> int:
     return 1 if errors else 0
 
 
-def _parse_value(text: str) -> int | float:
+def _parse_value(field, text: str) -> int | float:
+    if field.enum is not None and text.upper() in field.enum.__members__:
+        return int(field.enum[text.upper()])
     try:
         return int(text, 0)
     except ValueError:
+        pass
+    try:
         return float(text)
+    except ValueError:
+        raise ValueError(f"{field.name}: expected a number, got {text!r}") from None
+
+
+def _choices(field) -> str:
+    """What a field accepts, for an error message."""
+    if field.enum is not None:
+        return ", ".join(f"{m.name}={int(m)}" for m in field.enum)
+    low, high = field.value_range
+    return f"[{low:g}, {high:g}] {field.unit}".rstrip()
+
+
+def _encode_argv(args: argparse.Namespace) -> argparse.Namespace:
+    """The FIELD=VALUE words and the options after the message name, parsed in any order."""
+    parser = argparse.ArgumentParser(prog=f"auvhil protocol encode {args.name}")
+    _add_encode_options(parser, args.seq, args.sender)
+    parser.add_argument("fields", nargs="*", metavar="FIELD=VALUE")
+    return parser.parse_intermixed_args(args.fields)
 
 
 def _encode(args: argparse.Namespace) -> int:
     from protocol.can_mapping import encode_can
-    from protocol.codec import CODECS_BY_NAME, FieldRangeError
+    from protocol.codec import CODECS_BY_NAME, FieldRangeError, to_raw
     from protocol.framing import encode_frame
 
     codec = CODECS_BY_NAME.get(args.name.upper())
     if codec is None:
         print(f"unknown message {args.name!r}; known: {', '.join(CODECS_BY_NAME)}", file=sys.stderr)
         return 2
+    args = _encode_argv(args)
+    fields = {f.name: f for f in codec.spec.fields}
     values = {f.name: (0 if f.scale is None else 0.0) for f in codec.spec.fields}
     try:
+        given = set()
         for item in args.fields:
-            name, _, text = item.partition("=")
+            name, equals, text = item.partition("=")
+            if not equals:
+                raise FieldRangeError(f"expected FIELD=VALUE, got {item!r}")
             if name not in values:
-                raise FieldRangeError(f"{codec.spec.name} has no field {name!r}")
-            values[name] = _parse_value(text)
+                raise FieldRangeError(f"{codec.spec.name} has no field {name!r}; "
+                                      f"fields: {', '.join(values)}")
+            if name in given:
+                raise FieldRangeError(f"field {name} given twice")
+            given.add(name)
+            values[name] = _parse_value(fields[name], text)
+        required = []
+        for name in fields.keys() - given:
+            try:
+                to_raw(fields[name], values[name])
+            except FieldRangeError:  # the default 0 is not a valid value: it must be given
+                required.append(fields[name])
+        if required:
+            required.sort(key=codec.spec.fields.index)
+            raise FieldRangeError(f"{codec.spec.name} requires "
+                                  + "; ".join(f"{f.name}=VALUE, one of {_choices(f)}" for f in required))
         message = codec.cls(**values)
         print("serial", encode_frame(message, args.seq).hex())
         for can_id, data in encode_can(message, args.seq, args.sender):

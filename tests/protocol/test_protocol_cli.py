@@ -250,3 +250,102 @@ def test_fuzz_bench_with_an_unwritable_json_path_fails_before_running(capsys, tm
     assert protocol_fuzz.main(["--json", str(tmp_path / "afile" / "out.json")]) == 1
     err = capsys.readouterr().err
     assert err.startswith(f"error: cannot create {tmp_path / 'afile'}: ") and "Traceback" not in err
+
+
+class _LineCounter:
+    """A stdout that keeps only the line count and the last line: the test measures our memory."""
+
+    def __init__(self) -> None:
+        self.lines, self.last, self._tail = 0, "", ""
+
+    def write(self, text: str) -> int:
+        self._tail += text
+        *done, self._tail = self._tail.split("\n")
+        if done:
+            self.lines += len(done)
+            self.last = done[-1]
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+def test_decode_a_large_hex_capture_is_linear_in_memory(tmp_path, monkeypatch):
+    import tracemalloc
+
+    frame = bytes.fromhex(serial_of("STATE"))
+    line = " ".join(f"0x{b:02X}" for b in frame) + "\n"  # 0x prefixes and separators to strip
+    n = 3_000_000 // len(line)
+    capture = tmp_path / "capture.hex"
+    capture.write_text(line * n)
+    size = capture.stat().st_size
+    out = _LineCounter()
+    monkeypatch.setattr(sys, "stdout", out)
+    tracemalloc.start()
+    try:
+        code = main(["protocol", "decode", "--strict", str(capture)])
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert code == 0
+    assert out.lines == n + 1 and f"frames_ok={n} " in out.last and "bytes_discarded=0" in out.last
+    assert peak < 10 * size, f"peak {peak / 1e6:.1f} MB for a {size / 1e6:.1f} MB capture"
+
+
+def test_hex_detection_matches_the_token_grammar():
+    from auvhil.cmd_protocol import _hex_to_bytes, _is_hex_text
+
+    for text in [b"", b" \n", b"0xa5 0X5a", b"a5:5a,01-02", b"00x1", b"0x0x", b"a0xb"]:
+        assert _is_hex_text(text), text
+    for text in [b"x1", b"0xx1", b"a5 zz", b"(1.0) can0 080#0001", b"\xa5\x5a", b"g"]:
+        assert not _is_hex_text(text), text
+    assert _hex_to_bytes(b"0xa5 0X5a:01,02-0\n") == (bytes.fromhex("a55a0102"), 1)
+
+
+def test_decode_file_with_no_frames_warns_and_fails_only_when_strict(capsys, tmp_path):
+    candump = tmp_path / "dump.log"  # a CAN log given without --can
+    candump.write_text("(1700000000.000000) can0 110#0300000000000000\n" * 3)
+    code, out, err = run_split(capsys, "decode", str(candump))
+    assert code == 0 and "frames_ok=0" in out
+    assert err == f"warning: no frames found in {candump} (is it a CAN log? use --can)\n"
+    assert run_split(capsys, "decode", "--strict", str(candump))[0] == 1
+    empty = tmp_path / "empty.bin"
+    empty.write_bytes(b"")
+    code, out, err = run_split(capsys, "decode", str(empty))
+    assert code == 0 and "frames_ok=0" in out and err == f"warning: no frames found in {empty} (it is empty)\n"
+    assert run_split(capsys, "decode", "--strict", str(empty))[0] == 1
+    noise = tmp_path / "noise.bin"
+    noise.write_bytes(bytes(range(256)) * 4)
+    code, _, err = run_split(capsys, "decode", str(noise))
+    assert code == 0 and err == f"warning: no frames found in {noise}\n"
+    hexdump = tmp_path / "capture.hex"
+    hexdump.write_text(serial_of("ARM") + "\n")
+    code, _, err = run_split(capsys, "decode", "--strict", str(hexdump))
+    assert code == 0 and err == ""
+
+
+@pytest.mark.parametrize("argv, problem", [
+    (["ARM", "action"], "expected FIELD=VALUE, got 'action'"),
+    (["ARM", "action=1", "action=0"], "field action given twice"),
+    (["ARM", "action="], "action: expected a number, got ''"),
+    (["--sender", "board", "HELLO"], "HELLO requires role=VALUE, one of HOST=1, BOARD=2"),
+])
+def test_encode_bad_fields_are_named(capsys, argv, problem):
+    code, out, err = run_split(capsys, "encode", *argv)
+    assert code == 2 and out == "" and err == f"cannot encode: {problem}\n"
+
+
+@pytest.mark.parametrize("argv", [
+    ["ARM", "--seq", "1", "action=1"],
+    ["ARM", "action=1", "--seq", "1"],
+    ["--seq", "1", "ARM", "action=ARM"],
+    ["ARM", "--seq=1", "action=arm", "--sender", "host"],
+])
+def test_encode_options_may_come_anywhere(capsys, argv):
+    code, out, err = run_split(capsys, "encode", *argv)
+    assert code == 0 and err == "" and out.startswith("serial " + serial_of("ARM") + "\n")
+
+
+def test_encode_hello_with_its_required_field(capsys):
+    code, out, _ = run_split(capsys, "encode", "--sender", "board", "HELLO", "role=BOARD", "--seq", "2")
+    assert code == 0 and out.startswith("serial ") and "can    708#" in out
