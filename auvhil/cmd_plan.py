@@ -193,20 +193,14 @@ def _plot(path: Path, scn, paths, moving: bool) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from auvhil.plots import obstacle_mesh
     from vehicle.obstacles import snapshot
 
     fig = plt.figure(figsize=(8, 7))
     ax = fig.add_subplot(projection="3d")
     snap = snapshot(scn.obstacles, 0.0)
-    uu, vv = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
     for c, a, e in zip(snap.centers_m, snap.axes_m, snap.exponents):
-        # superquadric surface of eq. (13) via signed powers of the sphere parametrisation
-        def sp(x, p):
-            return np.sign(x) * np.abs(x) ** (1.0 / p)
-        xs = c[0] + a[0] * sp(np.cos(uu) * np.sin(vv), e[0])
-        ys = c[1] + a[1] * sp(np.sin(uu) * np.sin(vv), e[1])
-        zs = c[2] + a[2] * sp(np.cos(vv), e[2])
-        ax.plot_wireframe(xs, ys, zs, color="grey", linewidth=0.4, alpha=0.6)
+        ax.plot_wireframe(*obstacle_mesh(c, a, e), color="grey", linewidth=0.4, alpha=0.6)
     if moving:
         t = np.linspace(0.0, scn.duration_s, 200)
         for o in scn.obstacles:

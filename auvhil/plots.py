@@ -16,10 +16,17 @@ def _pyplot():
     return plt
 
 
-def _sphere_mesh(center, axes, n=16):
-    u, v = np.mgrid[0:2 * np.pi:complex(0, n), 0:np.pi:complex(0, n // 2)]
-    return (center[0] + axes[0] * np.cos(u) * np.sin(v), center[1] + axes[1] * np.sin(u) * np.sin(v),
-            center[2] + axes[2] * np.cos(v))
+def obstacle_mesh(center, axes, exponents, n: int = 24):
+    """Wireframe of the superquadric of eq. (13): the sphere's parametrisation raised to signed
+    powers 1/p, 1/q, 1/r, so spheres, cylinders, cones and cuboids all draw as themselves."""
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n), np.linspace(0, np.pi, n // 2))
+
+    def signed_power(x, p):
+        return np.sign(x) * np.abs(x) ** (1.0 / p)
+
+    return (center[0] + axes[0] * signed_power(np.cos(u) * np.sin(v), exponents[0]),
+            center[1] + axes[1] * signed_power(np.sin(u) * np.sin(v), exponents[1]),
+            center[2] + axes[2] * signed_power(np.cos(v), exponents[2]))
 
 
 def plot_run(trace: dict, obstacles_at, out_dir: str | Path, title: str, thrust_limit_n: float) -> list[Path]:
@@ -38,7 +45,8 @@ def plot_run(trace: dict, obstacles_at, out_dir: str | Path, title: str, thrust_
     ax = fig.add_subplot(projection="3d")
     snap0 = obstacles_at(0.0)
     for k in range(snap0.count):
-        ax.plot_wireframe(*_sphere_mesh(snap0.centers_m[k], snap0.axes_m[k]), color="grey", alpha=0.35, lw=0.5)
+        ax.plot_wireframe(*obstacle_mesh(snap0.centers_m[k], snap0.axes_m[k], snap0.exponents[k]),
+                          color="grey", alpha=0.35, lw=0.5)
         if np.any(snap0.velocities_mps[k]):
             track = np.array([obstacles_at(float(s)).centers_m[k] for s in t[::10]])
             ax.plot(track[:, 0], track[:, 1], track[:, 2], ":", color="grey")

@@ -179,14 +179,12 @@ def print_summary(result: RunResult) -> None:
     print("\n".join(lines))
 
 
-def write_outputs(result: RunResult, out_dir: str | Path, plots: bool = True) -> list[Path]:
+def write_outputs(result: RunResult, out_dir: str | Path) -> list[Path]:
     from auvhil.plots import plot_run
 
     out = writable_dir(out_dir)
     (out / "summary.json").write_text(result.summary_json())
     np.savez_compressed(out / "trace.npz", **result.trace)
-    files = [out / "summary.json", out / "trace.npz"]
-    if plots:
-        files += plot_run(result.trace, result.scenario.obstacle_snapshot, out,
-                          f"{result.scenario.name} ({result.mode})", result.thrust_limit_n)
-    return files
+    return [out / "summary.json", out / "trace.npz"] + plot_run(
+        result.trace, result.scenario.obstacle_snapshot, out, f"{result.scenario.name} ({result.mode})",
+        result.thrust_limit_n)

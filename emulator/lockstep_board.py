@@ -22,7 +22,6 @@ class LockstepBoard:
         self.period_s = 1.0 / scenario.run.rate_hz
         self.plant = Plant(scenario.plant_vehicle, self.period_s, scenario.run.plant_substeps)
         self.state: PlantState = self.plant.initial(scenario.initial_state())
-        self.commands_received = 0
         # Commands beyond what the thrusters can give (the plant saturates them): a controller
         # limit above the T200's (e.g. -40 N against -39.9 N) shows up here, not as a crash.
         self.saturated_outputs = 0
@@ -36,7 +35,6 @@ class LockstepBoard:
         self.saturated_outputs += int(np.count_nonzero(~((command >= lo - 1e-9) & (command <= hi + 1e-9))))
         env = self.scenario.environment
         self.state = self.plant.step(self.state, thrust_n, env.current_at(self.state.t_s), env.disturbance_body)
-        self.commands_received += 1
 
     def close(self) -> None:
         pass

@@ -47,8 +47,8 @@ class Plant:
         """What one thruster can give: (largest reverse as a negative number, largest forward)."""
         return self._lo, self._hi
 
-    def initial(self, x0: np.ndarray, t_s: float = 0.0) -> PlantState:
-        return PlantState(t_s, np.asarray(x0, dtype=float).copy(), np.zeros(self.params.n_thrusters))
+    def initial(self, x0: np.ndarray) -> PlantState:
+        return PlantState(0.0, np.asarray(x0, dtype=float).copy(), np.zeros(self.params.n_thrusters))
 
     def step(self, state: PlantState, thrust_command_n: np.ndarray, current_ned_mps=(0.0, 0.0, 0.0),
              disturbance=(0.0,) * 6) -> PlantState:

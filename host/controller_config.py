@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle.config import ConfigError, from_mapping, setting
+from vehicle.config import from_mapping, setting
 
 MODES = ("rti", "sqp", "ipopt")
 THRUST_WEIGHT_UNITS = ("limit", "newton")
@@ -123,29 +123,11 @@ class ControllerConfig:
 
 
 def controller_config(table, where: str = "[controller]") -> ControllerConfig:
-    """ControllerConfig from a TOML table; w1/w2/w3 may be one number or a list per axis.
-
-    The 'variants' key (scenario variants, merged by Scenario.controller_table) is ignored.
-    """
-    table = {} if table is None else {k: v for k, v in dict(table).items() if k != "variants"}
-    per_axis = {}
-    for key, n in (("w1", 6), ("w2", 6), ("w3", 8)):
-        value = table.get(key)
-        if isinstance(value, (list, tuple)):
-            if len(value) != n or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                          for v in value):
-                raise ConfigError(f"{where} {key} = {value!r}: expected one number or {n} numbers")
-            per_axis[key] = tuple(float(v) for v in value)
-            table.pop(key)
-    cfg = from_mapping(ControllerConfig, table, where)
-    if per_axis:
-        try:
-            cfg = cfg.replace(**per_axis)
-        except ValueError as exc:
-            raise ConfigError(f"{where}: {exc}") from exc
-    return cfg
+    """ControllerConfig from a TOML table; w1/w2/w3 may be one number or a list per axis."""
+    return from_mapping(ControllerConfig, table, where)
 
 
 def controller_config_from_scenario(scn, variant: str | None = None, **overrides) -> ControllerConfig:
-    cfg = controller_config(scn.controller_table(variant), f"{scn.path} [controller]")
+    where = f"{scn.path} [controller{'.variants.' + variant if variant else ''}]"
+    cfg = controller_config(scn.controller_table(variant), where)
     return cfg.replace(**overrides) if overrides else cfg

@@ -10,12 +10,11 @@ Zero-length segments (a path that paused) are dropped before computing angles.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from vehicle.obstacles import ObstacleSnapshot, surface_distance
+from vehicle.obstacles import clearances as clearance  # noqa: F401  (the one implementation, re-exported)
 
 
 @dataclass(frozen=True)
@@ -46,28 +45,6 @@ def direction_angles_deg(points_m: np.ndarray) -> np.ndarray:
     unit = seg / norm[:, None]
     cos = np.clip(np.einsum("ij,ij->i", unit[1:], unit[:-1]), -1.0, 1.0)
     return np.degrees(np.arccos(cos))
-
-
-def clearance(points_m: np.ndarray, obstacles: ObstacleSnapshot | Callable[[float], ObstacleSnapshot],
-              times_s: np.ndarray | None = None) -> np.ndarray:
-    """Smallest surface distance per point (N,): exact for spheres (vehicle.obstacles)."""
-    points = np.atleast_2d(np.asarray(points_m, dtype=float))
-    if callable(obstacles):
-        times = np.zeros(points.shape[0]) if times_s is None else np.asarray(times_s, dtype=float)
-        snaps = [obstacles(float(t)) for t in times]
-    else:
-        snaps = [obstacles] * points.shape[0]
-    if not snaps or snaps[0].count == 0:
-        return np.full(points.shape[0], np.inf)
-    if not callable(obstacles) and bool(np.all(obstacles.exponents == 1.0)):
-        # spheres/ellipsoids with equal exponents: radial distance, vectorised over points
-        rel = points[:, None, :] - obstacles.centers_m[None]
-        g = np.sum((rel / obstacles.axes_m[None]) ** 2, axis=2)
-        norm = np.linalg.norm(rel, axis=2)
-        with np.errstate(divide="ignore", invalid="ignore"):  # the centre itself: masked below
-            d = np.where(norm > 0, norm * (1.0 - 1.0 / np.sqrt(g)), -np.min(obstacles.axes_m, axis=1)[None])
-        return d.min(axis=1)
-    return np.array([float(np.min(surface_distance(p, s))) for p, s in zip(points, snaps)])
 
 
 CLEARANCE_SPACING_M = 0.05

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from host.path_metrics import path_length
 from vehicle.obstacles import clearances
 
 
@@ -30,11 +31,6 @@ def distance_to_polyline(points_m: np.ndarray, polyline_m: np.ndarray, chunk: in
         nearest = a + s[..., None] * ab
         out[start:start + chunk] = np.min(np.linalg.norm(p - nearest, axis=2), axis=1)
     return out
-
-
-def path_length(points_m: np.ndarray) -> float:
-    pts = np.atleast_2d(points_m)
-    return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
 
 
 def _stats(values: np.ndarray) -> dict:

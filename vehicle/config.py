@@ -46,8 +46,6 @@ def setting(default: Any, doc: str, *, min: float | None = None, max: float | No
     """A dataclass field with its documentation and its valid range."""
     meta = {"doc": doc, "min": min, "max": max, "key": key, "choices": choices,
             "length": length, "exclusive_min": exclusive_min}
-    if isinstance(default, (list, dict)):
-        return dataclasses.field(default_factory=lambda: default, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
 
 
@@ -83,7 +81,10 @@ def _convert(value: Any, hint: Any, f: dataclasses.Field, where: str) -> Any:
         args = [a for a in typing.get_args(hint) if a is not type(None)]
         if value is None:
             return None
-        hint, origin = args[0], typing.get_origin(args[0])
+        # A list takes the tuple arm (e.g. one weight or one per axis), anything else the first.
+        is_list = isinstance(value, (list, tuple))
+        hint = next((a for a in args if (typing.get_origin(a) is tuple) == is_list), args[0])
+        origin = typing.get_origin(hint)
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{where} = {value!r}: expected true or false")
@@ -131,12 +132,3 @@ def _check_range(value: float, f: dataclasses.Field, where: str) -> None:
             raise ConfigError(f"{where} = {value!r}: must be >= {lo}")
     if hi is not None and value > hi:
         raise ConfigError(f"{where} = {value!r}: must be <= {hi}")
-
-
-def describe(cls: type) -> list[tuple[str, Any, str]]:
-    """(key, default, doc) for every setting: for documentation and `--help` texts."""
-    out = []
-    for f in dataclasses.fields(cls):
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        out.append((toml_key(f), default, f.metadata.get("doc", "")))
-    return out

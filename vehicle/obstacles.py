@@ -49,7 +49,10 @@ class Superquadric:
 
     @property
     def bounding_radius_m(self) -> float:
-        """Radius of a sphere around the centre that contains the whole shape."""
+        """Radius of a sphere around the centre that contains the whole shape: the largest
+        semi-axis for a sphere (it is one), the corner distance for the others."""
+        if self.kind == "sphere":
+            return float(max(self.axes_m))
         return float(np.linalg.norm(self.axes_m))
 
 
@@ -273,19 +276,40 @@ def _gamma_along(s: np.ndarray, rel: np.ndarray, obs: ObstacleSnapshot) -> np.nd
 
 
 def clearances(points_m: np.ndarray, obstacles, times_s: np.ndarray | None = None) -> np.ndarray:
-    """Smallest surface distance of each point (N, 3) to any obstacle (m; negative = inside).
+    """Smallest signed surface distance of each point (N, 3) to any obstacle (m; < 0 inside).
 
-    `obstacles` is a tuple of `Obstacle`; with `times_s` each point is checked against the
-    obstacles where they are at that time (moving obstacles), else at t = 0.
+    `obstacles`: an ObstacleSnapshot (fixed obstacles), a callable t -> ObstacleSnapshot, or a
+    sequence of `Obstacle`. With `times_s`, each point meets the obstacles where they are at its
+    time. Points are vectorised for shapes with equal exponents (every sphere), where the
+    radial distance is closed-form.
     """
-    points = np.atleast_2d(points_m)
-    if not obstacles or points.shape[0] == 0:
+    points = np.atleast_2d(np.asarray(points_m, dtype=float))
+    if isinstance(obstacles, (tuple, list)):
+        if not obstacles:
+            return np.full(points.shape[0], np.inf)
+        moving = any(o.is_moving for o in obstacles)
+        fixed = tuple(obstacles)
+        obstacles = (lambda t: snapshot(fixed, t)) if moving and times_s is not None else snapshot(fixed, 0.0)
+    if callable(obstacles):
+        times = np.zeros(points.shape[0]) if times_s is None else np.asarray(times_s, dtype=float)
+        return np.array([_nearest(p[None], obstacles(float(t)))[0] for p, t in zip(points, times)]) \
+            if points.shape[0] else np.zeros(0)
+    return _nearest(points, obstacles)
+
+
+def _nearest(points: np.ndarray, obs: ObstacleSnapshot) -> np.ndarray:
+    if obs.count == 0:
         return np.full(points.shape[0], np.inf)
-    times = np.zeros(points.shape[0]) if times_s is None else np.asarray(times_s, dtype=float)
-    static = all(not o.is_moving for o in obstacles)
-    snap0 = snapshot(obstacles, 0.0)
-    return np.array([float(np.min(surface_distance(point, snap0 if static else snapshot(obstacles, float(t)))))
-                     for point, t in zip(points, times)])
+    if np.all(obs.exponents == obs.exponents[:, :1]):
+        rel = points[:, None, :] - obs.centers_m[None]
+        scaled = np.abs(rel / obs.axes_m[None])
+        g = np.sum(scaled ** (2.0 * obs.exponents[None]), axis=2)
+        norm = np.linalg.norm(rel, axis=2)
+        with np.errstate(divide="ignore", invalid="ignore"):  # the centre itself: masked below
+            d = np.where(norm > 0, norm * (1.0 - g ** (-1.0 / (2.0 * obs.exponents[None, :, 0]))),
+                         -np.min(obs.axes_m, axis=1)[None])
+        return d.min(axis=1)
+    return np.array([float(np.min(surface_distance(p, obs))) for p in points])
 
 
 def min_clearance(points_m: np.ndarray, obstacles, times_s: np.ndarray | None = None) -> float:

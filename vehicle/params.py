@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from vehicle.config import ConfigError, from_mapping, read_toml, setting
+from vehicle.thrusters import T200_MAX_FORWARD_N, T200_MAX_REVERSE_N, allocation_matrix
 
 GRAVITY_MPS2 = 9.81
 Vec3 = tuple[float, float, float]
@@ -57,8 +58,10 @@ class Hydrodynamics:
 @dataclass(frozen=True)
 class ThrusterModel:
     time_constant_s: float = setting(0.0, "First-order thruster lag (0 = none)", min=0.0)
-    max_forward_n: float = setting(51.5, "Largest forward thrust (T200 at 16 V: 5.25 kgf)", min=0.0, exclusive_min=True)
-    max_reverse_n: float = setting(39.9, "Largest reverse thrust magnitude (T200 at 16 V: 4.07 kgf)", min=0.0, exclusive_min=True)
+    max_forward_n: float = setting(T200_MAX_FORWARD_N, "Largest forward thrust (T200 at 16 V: 5.25 kgf)",
+                                   min=0.0, exclusive_min=True)
+    max_reverse_n: float = setting(T200_MAX_REVERSE_N, "Largest reverse thrust magnitude (T200 at 16 V: 4.07 kgf)",
+                                   min=0.0, exclusive_min=True)
 
 
 @dataclass(frozen=True)
@@ -104,8 +107,6 @@ class VehicleParams:
     @cached_property
     def allocation(self) -> np.ndarray:
         """B (6 x n_thrusters): tau = B f."""
-        from vehicle.thrusters import allocation_matrix
-
         return allocation_matrix(self.thrusters)
 
     @property

@@ -29,7 +29,8 @@ Vec3 = tuple[float, float, float]
 class RunSettings:
     duration_s: float = setting(30.0, "Simulated time limit of a run", min=0.0, exclusive_min=True)
     rate_hz: float = setting(100.0, "Control rate (the paper's 100 Hz)", min=1.0, max=1000.0)
-    seed: int = setting(0, "Seed for every random draw in the run (noise, faults)", min=0)
+    seed: int = setting(0, "Seed for the run's random draws (none yet: sensor noise and fault injection will use it)",
+                        min=0)
     plant_substeps: int = setting(2, "RK4 sub-steps per control period in the plant", min=1, max=100)
 
 
@@ -54,9 +55,9 @@ class Tank:
         if any(hi <= lo for lo, hi in zip(self.min_m, self.max_m)):
             raise ValueError(f"tank max_m {self.max_m} must exceed min_m {self.min_m} on every axis")
 
-    def contains(self, point_m, margin_m: float = 0.0) -> bool:
+    def contains(self, point_m) -> bool:
         p = np.asarray(point_m)
-        return bool(np.all(p >= np.asarray(self.min_m) + margin_m) and np.all(p <= np.asarray(self.max_m) - margin_m))
+        return bool(np.all(p >= np.asarray(self.min_m)) and np.all(p <= np.asarray(self.max_m)))
 
 
 @dataclass(frozen=True)
@@ -109,8 +110,7 @@ class ObstacleEntry:
         else:
             if tank is None:
                 raise ConfigError(f"{where} motion = 'bouncing': needs a [tank] to bounce in")
-            motion = ob.Bouncing(self.velocity_mps, tank.min_m, tank.max_m, shape.bounding_radius_m
-                                 if self.shape != "sphere" else self.radius_m)
+            motion = ob.Bouncing(self.velocity_mps, tank.min_m, tank.max_m, shape.bounding_radius_m)
             try:
                 motion.position(0.0, np.asarray(self.center_m))
             except ValueError as exc:
@@ -142,10 +142,6 @@ class Scenario:
     @property
     def duration_s(self) -> float:
         return self.run.duration_s
-
-    @property
-    def seed(self) -> int:
-        return self.run.seed
 
     @property
     def planner_variants(self) -> tuple[str, ...]:

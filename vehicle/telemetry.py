@@ -18,5 +18,3 @@ class BoardState:
     time_s: float                 # board time of this measurement (lockstep: simulated time)
     x: np.ndarray                 # [eta; nu] (12,), NED / FRD
     obstacles: ObstacleSnapshot   # as relayed from the positioning system
-    armed: bool = True
-    failsafe: str = ""            # empty, or why the board is in failsafe

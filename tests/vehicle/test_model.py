@@ -60,12 +60,21 @@ def test_steady_surge_speed_matches_damping_root():
 
 
 def test_energy_decays_with_zero_thrust():
+    # Integrated with the plant's compiled step, which equals this model's RK4 to 1e-12
+    # (tests/emulator/test_plant.py), for speed.
+    from emulator.plant import Plant
+
     params = neutral(PARAMS, cg_at_cb=True)
+    plant = Plant(params, 0.01, substeps=1)
     rng = np.random.default_rng(3)
     for _ in range(3):
         x0 = np.zeros(12)
         x0[6:12] = rng.uniform(-1, 1, 6)
-        xs = simulate(params, x0, np.zeros(8), 5.0)
+        state, states = plant.initial(x0), [x0]
+        for _ in range(500):
+            state = plant.step(state, np.zeros(8))
+            states.append(state.x)
+        xs = np.array(states)
         energy = 0.5 * np.einsum("ni,ij,nj->n", xs[:, 6:], params.mass_matrix, xs[:, 6:])
         assert np.all(np.diff(energy) < 0)
         assert energy[-1] < 0.5 * energy[0]
