@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import re
 import sys
@@ -58,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="field values (an enum also by name); fields left out are 0")
 
     sub.add_parser("spec", help="print the message table and field layouts")
-    sub.add_parser("budget", help="print the serial bandwidth budget")
+    sub.add_parser("budget", help="print the serial and CAN bandwidth budgets")
     generate = sub.add_parser("generate", help="rewrite protocol/auvhil.dbc and the tables in docs/PROTOCOL.md")
     generate.add_argument("--check", action="store_true", help="exit 1 if they are out of date")
 
@@ -90,10 +91,6 @@ def _read_input(args: argparse.Namespace) -> bytes:
 
 def _error(message: str) -> None:
     print(f"error: {message}", file=sys.stderr)
-
-
-def _shorten(text: str, limit: int = 40) -> str:
-    return repr(text if len(text) <= limit else text[:limit] + "...")
 
 
 def _is_hex_text(text: bytes) -> bool:
@@ -137,13 +134,13 @@ def _decode(args: argparse.Namespace) -> int:
 
 
 def _decode_serial(args: argparse.Namespace, raw: bytes) -> int:
-    from protocol.codec import describe
     from protocol.framing import REJECT_REASONS, StreamDecoder
+    from protocol.vectors import shorten
 
     is_hex = args.hex is not None or (not args.binary and _is_hex_text(raw))
     if args.hex is not None and not _is_hex_text(raw):
         # Given explicitly as hex: never fall back to decoding the text as raw bytes.
-        raise InputError(f"not a hex string: {_shorten(args.hex)}")
+        raise InputError(f"not a hex string: {shorten(args.hex)}")
     dropped = 0
     if is_hex:
         data, dropped = _hex_to_bytes(raw)
@@ -152,8 +149,8 @@ def _decode_serial(args: argparse.Namespace, raw: bytes) -> int:
     decoder = StreamDecoder()
     with memoryview(data) as view:
         for start in range(0, len(view), _FEED_CHUNK):
-            _print_serial(decoder.feed(view[start : start + _FEED_CHUNK]), describe)
-    _print_serial(decoder.flush(), describe)
+            _print_received(decoder.feed(view[start : start + _FEED_CHUNK]))
+    _print_received(decoder.flush())
     counters = decoder.all_counters()
     _print_counters(counters)
     nothing_found = counters["frames_ok"] == 0
@@ -163,9 +160,12 @@ def _decode_serial(args: argparse.Namespace, raw: bytes) -> int:
     return 1 if args.strict and (rejected or nothing_found) else 0
 
 
-def _print_serial(received_messages: list, describe) -> None:
+def _print_received(received_messages: list, prefix: str = "") -> None:
+    """One line per decoded message (serial or CAN), after `prefix`."""
+    from protocol.codec import describe
+
     for received in received_messages:
-        print(f"seq={received.seq:<3} {received.seq_event.value:<9} {describe(received.message)}")
+        print(f"{prefix}seq={received.seq:<3} {received.seq_event.value:<9} {describe(received.message)}")
 
 
 def _source(args: argparse.Namespace) -> str:
@@ -239,8 +239,7 @@ def _candump_frame(line: str) -> tuple[int, bytes, float] | None:
 
 
 def _decode_can(args: argparse.Namespace, raw: bytes) -> int:
-    from protocol.can_mapping import CanReassembler
-    from protocol.codec import describe
+    from protocol.can_mapping import CAN_REJECT_REASONS, CanReassembler
 
     reassembler = CanReassembler()
     frames, unreadable = _can_frames(args, raw)
@@ -250,12 +249,12 @@ def _decode_can(args: argparse.Namespace, raw: bytes) -> int:
         how = f"format guessed from the suffix {suffix}" if suffix in _PYTHON_CAN_LOGS else "read as candump text"
         print(f"warning: no CAN frames read from {_source(args)} ({how})", file=sys.stderr)
     for can_id, data, timestamp in frames:
-        for received in reassembler.feed(can_id, data, timestamp or None):
-            print(f"{timestamp:.6f} seq={received.seq:<3} {received.seq_event.value:<9} "
-                  f"{describe(received.message)}")
+        received = reassembler.feed(can_id, data, timestamp or None)
+        if received:
+            _print_received(received, f"{timestamp:.6f} ")
     counters = reassembler.all_counters() | {"unreadable_lines": unreadable}
     _print_counters(counters)
-    rejected = unreadable + sum(counters[k] for k in ("unknown_id", "bad_length", "incomplete", "timeout"))
+    rejected = unreadable + sum(counters[k] for k in CAN_REJECT_REASONS)
     return 1 if args.strict and (rejected or nothing_read) else 0
 
 
@@ -313,7 +312,7 @@ def _encode_argv(args: argparse.Namespace) -> argparse.Namespace:
 
 def _encode(args: argparse.Namespace) -> int:
     from protocol.can_mapping import encode_can
-    from protocol.codec import CODECS_BY_NAME, FieldRangeError, to_raw
+    from protocol.codec import CODECS_BY_NAME, FieldRangeError, to_raw, zeros
     from protocol.framing import encode_frame
 
     codec = CODECS_BY_NAME.get(args.name.upper())
@@ -322,31 +321,30 @@ def _encode(args: argparse.Namespace) -> int:
         return 2
     args = _encode_argv(args)
     fields = {f.name: f for f in codec.spec.fields}
-    values = {f.name: (0 if f.scale is None else 0.0) for f in codec.spec.fields}
+    zero = zeros(codec.spec.name)  # fields left out are 0
     try:
-        given = set()
+        given: dict[str, int | float] = {}
         for item in args.fields:
             name, equals, text = item.partition("=")
             if not equals:
                 raise FieldRangeError(f"expected FIELD=VALUE, got {item!r}")
-            if name not in values:
+            if name not in fields:
                 raise FieldRangeError(f"{codec.spec.name} has no field {name!r}; "
-                                      f"fields: {', '.join(values)}")
+                                      f"fields: {', '.join(fields)}")
             if name in given:
                 raise FieldRangeError(f"field {name} given twice")
-            given.add(name)
-            values[name] = _parse_value(fields[name], text)
+            given[name] = _parse_value(fields[name], text)
         required = []
-        for name in fields.keys() - given:
+        for name in fields.keys() - given.keys():
             try:
-                to_raw(fields[name], values[name])
+                to_raw(fields[name], getattr(zero, name))
             except FieldRangeError:  # the default 0 is not a valid value: it must be given
                 required.append(fields[name])
         if required:
             required.sort(key=codec.spec.fields.index)
             raise FieldRangeError(f"{codec.spec.name} requires "
                                   + "; ".join(f"{f.name}=VALUE, one of {_choices(f)}" for f in required))
-        message = codec.cls(**values)
+        message = dataclasses.replace(zero, **given)
         print("serial", encode_frame(message, args.seq).hex())
         for can_id, data in encode_can(message, args.seq, args.sender):
             print(f"can    {can_id:03X}#{data.hex().upper()}")

@@ -8,27 +8,31 @@ Measures, with the median of --repeats runs each:
            truncation, duplication, fake start markers with plausible headers, huge lengths,
            garbage between and inside frames), fed in random pieces of 1..1024 bytes;
   peer     pymavlink's MAVLink 2 parser on ATTITUDE messages (40-byte frames) against this
-           decoder on STATE messages (39-byte frames), same piece size.
-Throughput counts only the time spent inside `feed`. The run fails (exit 1) if any exception
-escapes the decoder, or if a valid frame was lost other than behind a false accept: a fake
-header followed by random bytes passes the 16-bit CRC with probability 2^-16, and without byte
-stuffing the frame it overlaps is then lost; both are counted and reported.
+           decoder on STATE messages (39-byte frames), same piece size, same timing loop.
+Throughput is timed over the loop that feeds the pieces (and the final flush), the same loop for
+both decoders, and given per input frame (`input_frames_per_s`: generated frames, mutated or
+not), per decoded frame (`decoded_frames_per_s`) and per byte. The run fails (exit 1) if any
+exception escapes the decoder, or if a valid frame was lost other than behind a false accept: a
+fake header followed by random bytes passes the 16-bit CRC with probability 2^-16, and without
+byte stuffing the frame it overlaps is then lost; both are counted and reported.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
 import random
 import statistics
 import sys
 import time
 from array import array
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 from protocol import spec
-from protocol.codec import CODECS
+from protocol.codec import CODECS, random_raw
 from protocol.framing import REJECT_REASONS, StreamDecoder, encode_frame
 
 CLEAN_PIECE = 4096
@@ -36,13 +40,7 @@ CLEAN_PIECE = 4096
 
 def random_message(rnd: random.Random, msg_id: int):
     codec = CODECS[msg_id]
-    raw = []
-    for f in codec.spec.fields:
-        if f.enum is not None:
-            raw.append(rnd.choice([int(v) for v in f.enum]))
-        else:
-            raw.append(rnd.randint(*f.raw_range))
-    return codec.from_raw(tuple(raw))
+    return codec.from_raw(random_raw(codec.spec, rnd))
 
 
 def frame_pool(rnd: random.Random, ids: list[int]) -> tuple[list, list[bytes]]:
@@ -65,20 +63,26 @@ def pieces(data: bytes, rnd: random.Random | None, size: int = CLEAN_PIECE) -> I
         i += step
 
 
-def timed_decode(chunks: list[bytes]) -> tuple[float, int, StreamDecoder]:
-    decoder = StreamDecoder()
-    decoded, clock, elapsed = 0, time.perf_counter, 0.0
+def timed_decode(feed: Callable[[bytes], Sequence | None], chunks: list[bytes],
+                 flush: Callable[[], Sequence] | None = None) -> tuple[float, int]:
+    """(seconds, messages decoded) of feeding every chunk, then flushing: the one timing loop
+    for this decoder and pymavlink's (whose parse_buffer returns None for nothing)."""
+    decoded, t0 = 0, time.perf_counter()
     for chunk in chunks:
-        t0 = clock()
-        decoded += len(decoder.feed(chunk))
-        elapsed += clock() - t0
-    t0 = clock()
-    decoded += len(decoder.flush())
-    return elapsed + clock() - t0, decoded, decoder
+        decoded += len(feed(chunk) or ())
+    if flush is not None:
+        decoded += len(flush())
+    return time.perf_counter() - t0, decoded
 
 
-def rate(frames: int, n_bytes: int, seconds: float) -> dict[str, float]:
-    return {"frames_per_s": frames / seconds, "bytes_per_s": n_bytes / seconds, "seconds": seconds}
+def timed_ours(chunks: list[bytes]) -> tuple[float, int, StreamDecoder]:
+    decoder = StreamDecoder()
+    return *timed_decode(decoder.feed, chunks, decoder.flush), decoder
+
+
+def rate(input_frames: int, decoded_frames: int, n_bytes: int, seconds: float) -> dict[str, float]:
+    return {"input_frames_per_s": input_frames / seconds, "decoded_frames_per_s": decoded_frames / seconds,
+            "bytes_per_s": n_bytes / seconds, "seconds": seconds}
 
 
 def median_rates(runs: list[dict[str, float]]) -> dict[str, float]:
@@ -136,20 +140,20 @@ def fuzz(frames_n: int, repeats: int, seed: int) -> dict:
     clean_chunks = list(pieces(clean, None))
     clean_runs = []
     for _ in range(repeats):
-        seconds, decoded, _ = timed_decode(clean_chunks)
+        seconds, decoded, _ = timed_ours(clean_chunks)
         assert decoded == clean_n, (decoded, clean_n)
-        clean_runs.append(rate(clean_n, len(clean), seconds))
+        clean_runs.append(rate(clean_n, decoded, len(clean), seconds))
 
     stream, intact, kinds = mutated_stream(rnd, frames, frames_n)
     chunks = list(pieces(stream, rnd))
     mutated_runs, escaped = [], None
     for _ in range(repeats):
         try:
-            seconds, decoded, decoder = timed_decode(chunks)
+            seconds, decoded, decoder = timed_ours(chunks)
         except Exception as error:  # the point of the benchmark: report, then fail
             escaped = f"{type(error).__name__}: {error}"
             break
-        mutated_runs.append(rate(frames_n, len(stream), seconds))
+        mutated_runs.append(rate(frames_n, decoded, len(stream), seconds))
     result = {
         "seed": seed,
         "pool_frames": len(frames),
@@ -207,19 +211,18 @@ def peer(frames_n: int, repeats: int, seed: int) -> dict:
     for _ in range(repeats):
         parser = mavlink2.MAVLink(None)
         parser.robust_parsing = True
-        t0, decoded = time.perf_counter(), 0
-        for chunk in mav_chunks:
-            decoded += len(parser.parse_buffer(chunk) or [])
-        mav_runs.append(rate(decoded, len(mav_stream), time.perf_counter() - t0))
+        seconds, decoded = timed_decode(parser.parse_buffer, mav_chunks)
         assert decoded == frames_n, (decoded, frames_n)
-        seconds, decoded, _ = timed_decode(ours_chunks)
-        ours_runs.append(rate(decoded, len(ours_stream), seconds))
+        mav_runs.append(rate(frames_n, decoded, len(mav_stream), seconds))
+        seconds, decoded, _ = timed_ours(ours_chunks)
+        assert decoded == frames_n, (decoded, frames_n)
+        ours_runs.append(rate(frames_n, decoded, len(ours_stream), seconds))
     mav_rate, ours_rate = median_rates(mav_runs), median_rates(ours_runs)
     return {
         "frames": frames_n,
         "pymavlink_attitude_40B": mav_rate,
         "auvhil_state_39B": ours_rate,
-        "ratio_frames_per_s": ours_rate["frames_per_s"] / mav_rate["frames_per_s"],
+        "ratio_frames_per_s": ours_rate["decoded_frames_per_s"] / mav_rate["decoded_frames_per_s"],
     }
 
 
@@ -239,20 +242,23 @@ def main(argv: list[str] | None = None) -> int:
             return 1
 
     started = time.perf_counter()
-    result = {"fuzz": fuzz(args.frames, args.repeats, args.seed),
+    result = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                          "python": platform.python_version()},
+              "fuzz": fuzz(args.frames, args.repeats, args.seed),
               "peer": peer(args.peer_frames, args.repeats, args.seed)}
     result["wall_seconds"] = time.perf_counter() - started
     clean, mutated, versus = result["fuzz"]["clean"], result["fuzz"]["mutated"], result["peer"]
-    print(f"clean:   {clean['frames_per_s']:,.0f} frames/s  {clean['bytes_per_s'] / 1e6:.2f} MB/s")
+    print(f"clean:   {clean['decoded_frames_per_s']:,.0f} frames/s  {clean['bytes_per_s'] / 1e6:.2f} MB/s")
     if mutated["escaped_exception"] is None:
-        print(f"mutated: {mutated['frames_per_s']:,.0f} frames/s  {mutated['bytes_per_s'] / 1e6:.2f} MB/s  "
-              f"({mutated['frames']:,} frames, {mutated['bytes']:,} bytes)")
+        print(f"mutated: {mutated['input_frames_per_s']:,.0f} input frames/s, "
+              f"{mutated['decoded_frames_per_s']:,.0f} decoded frames/s  {mutated['bytes_per_s'] / 1e6:.2f} MB/s  "
+              f"({mutated['frames']:,} input frames, {mutated['bytes']:,} bytes)")
         print(f"         valid frames lost {mutated['valid_frames_lost']} of {mutated['valid_frames_expected']:,}; "
               f"false accepts {mutated['false_accepts']} ({mutated['false_accepts_pool_frame']} cut frames "
               f"completed by the next frame, {mutated['false_accepts_collision']} CRC collisions)")
         print(f"         rejected {mutated['rejected']}")
-    print(f"peer:    pymavlink {versus['pymavlink_attitude_40B']['frames_per_s']:,.0f} frames/s, "
-          f"auvhil {versus['auvhil_state_39B']['frames_per_s']:,.0f} frames/s, "
+    print(f"peer:    pymavlink {versus['pymavlink_attitude_40B']['decoded_frames_per_s']:,.0f} frames/s, "
+          f"auvhil {versus['auvhil_state_39B']['decoded_frames_per_s']:,.0f} frames/s, "
           f"ratio {versus['ratio_frames_per_s']:.2f}")
     print(f"wall:    {result['wall_seconds']:.1f} s")
     if args.json:

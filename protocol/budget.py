@@ -1,4 +1,4 @@
-"""Serial bandwidth budget per direction, computed from the message table.
+"""Serial and CAN bandwidth budget per direction, computed from the message table.
 
 Scheduling rule (both senders): every 10 ms cycle carries the direction's periodic message
 (STATE board->host, THRUSTER_CMD host->board) plus at most one "slot" frame, chosen by priority
@@ -52,10 +52,14 @@ class Direction:
         return 1 - self.average_bytes_per_s / LINE_BYTES_PER_S
 
 
-def direction(sender: str) -> Direction:
+def _sent_by(sender: str) -> tuple[list[spec.Message], list[spec.Message]]:
+    """(periodic messages, slot messages) that `sender` sends."""
     sent = [m for m in spec.MESSAGES if sender in m.senders]
-    periodic = [m for m in sent if m.periodic]
-    slot = [m for m in sent if not m.periodic]
+    return [m for m in sent if m.periodic], [m for m in sent if not m.periodic]
+
+
+def direction(sender: str) -> Direction:
+    periodic, slot = _sent_by(sender)
     rows = [Row(m.name, frame_size(m), m.rate_hz[sender], True) for m in periodic]
     free_slots = CYCLES_PER_S - sum(m.rate_hz.get(sender, 0.0) for m in slot)
     # Event-only messages (ACK, ARM, HELLO) are rare enough to come out of the filler's share.
@@ -110,9 +114,9 @@ def can_worst_cycle(sender: str) -> tuple[int, int]:
     def bits(m: spec.Message) -> list[int]:
         return [can_frame_bits(1 + size) for size in fragment_sizes(m)]
 
-    sent = [m for m in spec.MESSAGES if sender in m.senders]
-    periodic = [b for m in sent if m.periodic for b in bits(m)]
-    slot = max((bits(m) for m in sent if not m.periodic), key=sum)
+    periodic_messages, slot_messages = _sent_by(sender)
+    periodic = [b for m in periodic_messages for b in bits(m)]
+    slot = max((bits(m) for m in slot_messages), key=sum)
     return len(periodic) + len(slot), sum(periodic) + sum(slot)
 
 

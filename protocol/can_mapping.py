@@ -19,13 +19,13 @@ The functions here are pure; `to_can_message`/`from_can_message` are thin python
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 from protocol import spec
 from protocol.codec import CODECS, codec_of
 from protocol.framing import Received
-from protocol.sequence import SeqTracker
+from protocol.sequence import Receiver, SeqCounter, SeqTracker, check_seq
 
 MAX_FRAGMENT_PAYLOAD = 7  # 8 data bytes minus the sequence byte
 MAX_FRAGMENTS = 8  # identifiers reserved per (message, sender): base .. base + 7
@@ -80,8 +80,7 @@ def default_sender(message_spec: spec.Message, sender: str | None) -> str:
 
 def encode_can(message: Any, seq: int, sender: str | None = None) -> list[tuple[int, bytes]]:
     """One message -> [(arbitration_id, data), ...] in fragment order."""
-    if not 0 <= seq <= 0xFF:
-        raise ValueError(f"seq {seq} outside 0..255")
+    check_seq(seq)
     codec = codec_of(message)
     base = codec.spec.can_ids[default_sender(codec.spec, sender)]
     payload = codec.encode(message)
@@ -97,12 +96,10 @@ class CanEncoder:
 
     def __init__(self, sender: str) -> None:
         self.sender = sender
-        self._next_seq: dict[int, int] = {}
+        self._seq = SeqCounter()
 
     def encode(self, message: Any) -> list[tuple[int, bytes]]:
-        seq = self._next_seq.get(message.ID, 0)
-        self._next_seq[message.ID] = (seq + 1) & 0xFF
-        return encode_can(message, seq, self.sender)
+        return encode_can(message, self._seq.next(message.ID), self.sender)
 
 
 @dataclass
@@ -116,6 +113,10 @@ class CanCounters:
     duplicate_fragment: int = 0
 
 
+CAN_REJECT_REASONS = ("unknown_id", "bad_length", "incomplete", "timeout")
+"""The counters of CanCounters that count input lost (a duplicate fragment loses nothing)."""
+
+
 @dataclass
 class _Partial:
     seq: int
@@ -124,7 +125,7 @@ class _Partial:
 
 
 @dataclass
-class CanReassembler:
+class CanReassembler(Receiver):
     """Consumes (arbitration_id, data[, timestamp]) and yields whole messages.
 
     Never raises on bad input. Memory is one unfinished message per (message, sender). Time is
@@ -170,9 +171,6 @@ class CanReassembler:
         message_spec = route.message_spec
         message = CODECS[message_spec.id].decode(b"".join(partial.parts))  # type: ignore[arg-type]
         return [Received(message, seq, self.seq.observe((message_spec.id, route.sender), seq))]
-
-    def all_counters(self) -> dict[str, int]:
-        return asdict(self.counters) | self.seq.counters()
 
 
 def to_can_message(arbitration_id: int, data: bytes, timestamp: float = 0.0) -> Any:

@@ -15,9 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 import numbers
+import random
 import struct
+from collections.abc import Sequence
 from typing import Any
 
 from protocol import spec
@@ -96,7 +99,6 @@ class MessageCodec:
 CODECS: dict[int, MessageCodec] = {m.id: MessageCodec(m) for m in spec.MESSAGES}
 CODECS_BY_NAME: dict[str, MessageCodec] = {c.spec.name: c for c in CODECS.values()}
 _BY_CLASS: dict[type, MessageCodec] = {c.cls: c for c in CODECS.values()}
-CLASSES: dict[str, type] = {c.spec.name: c.cls for c in CODECS.values()}
 
 
 def codec_of(message: Any) -> MessageCodec:
@@ -117,6 +119,34 @@ def decode_payload(msg_id: int, payload: bytes | bytearray | memoryview) -> Any:
 def make(name: str, **values: Any) -> Any:
     """Build a message by table name, e.g. make("ARM", action=1)."""
     return CODECS_BY_NAME[name].cls(**values)
+
+
+def zeros(name: str) -> Any:
+    """The message `name` with every field 0 (not necessarily valid: an enum may lack 0)."""
+    codec = CODECS_BY_NAME[name]
+    return codec.cls(**{f.name: 0 if f.scale is None else 0.0 for f in codec.spec.fields})
+
+
+@functools.cache
+def valid_raws(field: spec.Field) -> Sequence[int]:
+    """Every raw value `to_raw` accepts for `field`: a flag field's combinations of defined bits,
+    an enum field's values, otherwise the wire type's range."""
+    if field.enum is not None and issubclass(field.enum, enum.IntFlag):
+        bits = sum(field.enum)
+        combinations, raw = [0], bits
+        while raw:  # the non-empty subsets of the bits, in decreasing order
+            combinations.append(raw)
+            raw = (raw - 1) & bits
+        return tuple(sorted(combinations))
+    if field.enum is not None:
+        return tuple(member.value for member in field.enum)
+    lo, hi = field.raw_range
+    return range(lo, hi + 1)
+
+
+def random_raw(message_spec: spec.Message, rng: random.Random) -> tuple[int, ...]:
+    """Raw values of a random valid `message_spec` (for `MessageCodec.from_raw`)."""
+    return tuple(rng.choice(valid_raws(f)) for f in message_spec.fields)
 
 
 def describe_value(field: spec.Field, value: Any) -> str:

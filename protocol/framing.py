@@ -16,14 +16,13 @@ unfinished input, never raises on bad input, and counts every rejection by reaso
 
 from __future__ import annotations
 
-import binascii
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 from protocol import spec
 from protocol.codec import CODECS, codec_of
 from protocol.crc import crc16
-from protocol.sequence import SeqEvent, SeqTracker
+from protocol.sequence import Receiver, SeqCounter, SeqEvent, SeqTracker, check_seq
 
 HEADER_SIZE = len(spec.SOF) + 4  # SOF, version, id, seq, len
 CRC_SIZE = 2
@@ -44,8 +43,7 @@ class Received(NamedTuple):
 
 
 def encode_frame(message: Any, seq: int, version: int = spec.WIRE_VERSION) -> bytes:
-    if not 0 <= seq <= 0xFF:
-        raise ValueError(f"seq {seq} outside 0..255")
+    check_seq(seq)
     payload = codec_of(message).encode(message)
     body = bytes((version, message.ID, seq, len(payload))) + payload
     return spec.SOF + body + crc16(body).to_bytes(2, "little")
@@ -55,12 +53,10 @@ class SerialEncoder:
     """Frames messages with one sequence counter per message id, as a sender must."""
 
     def __init__(self) -> None:
-        self._next_seq: dict[int, int] = {}
+        self._seq = SeqCounter()
 
     def encode(self, message: Any) -> bytes:
-        seq = self._next_seq.get(message.ID, 0)
-        self._next_seq[message.ID] = (seq + 1) & 0xFF
-        return encode_frame(message, seq)
+        return encode_frame(message, self._seq.next(message.ID))
 
 
 @dataclass
@@ -76,7 +72,7 @@ class FramingCounters:
 
 
 @dataclass
-class StreamDecoder:
+class StreamDecoder(Receiver):
     counters: FramingCounters = field(default_factory=FramingCounters)
     seq: SeqTracker = field(default_factory=SeqTracker)
     _buf: bytearray = field(default_factory=bytearray, init=False, repr=False)
@@ -96,16 +92,13 @@ class StreamDecoder:
     def pending(self) -> int:
         return len(self._buf)
 
-    def all_counters(self) -> dict[str, int]:
-        return asdict(self.counters) | self.seq.counters()
-
     def _scan(self, final: bool) -> list[Received]:
         out: list[Received] = []
         buf, c, base = self._buf, self.counters, self._base
         n = len(buf)
         sof, sof0 = spec.SOF, spec.SOF[0]
         version, hello_id = spec.WIRE_VERSION, spec.HELLO_ID
-        crc_hqx, observe = binascii.crc_hqx, self.seq.observe
+        crc, observe = crc16, self.seq.observe
         i = 0
         with memoryview(buf) as view:
             while True:
@@ -141,7 +134,7 @@ class StreamDecoder:
                             i = j
                             break
                         c.truncated += 1
-                    elif crc_hqx(view[j + 2 : end - 2], 0xFFFF) != buf[end - 2] | (buf[end - 1] << 8):
+                    elif crc(view[j + 2 : end - 2]) != buf[end - 2] | (buf[end - 1] << 8):
                         c.bad_crc += 1
                         if self._crc_fail_end <= base + j:
                             self._crc_fail_end = base + end

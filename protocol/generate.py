@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from protocol import budget, spec
-from protocol.can_mapping import fragment_sizes, fragments
+from protocol.can_mapping import ROUTES, fragment_sizes, fragments
 from protocol.crc import CRC_NAME
 from protocol.framing import HEADER_SIZE, MAX_FRAME_SIZE, frame_size
 
@@ -53,8 +53,8 @@ def render_dbc() -> str:
         for sender, base in sorted(m.can_ids.items()):
             for k, group in enumerate(fragments(m)):
                 can_id = base + k
-                dlc = 1 + sum(f.size for f in group)
-                out.append(f"BO_ {can_id} {dbc_message_name(m, sender, k)}: {dlc} {_NODE_NAMES[sender]}")
+                out.append(f"BO_ {can_id} {dbc_message_name(m, sender, k)}: {ROUTES[can_id].data_length} "
+                           f"{_NODE_NAMES[sender]}")
                 rx = _receiver(sender)
                 out.append(f' SG_ seq : 0|8@1+ (1,0) [0|255] "" {rx}')
                 comments.append(f'CM_ BO_ {can_id} "{m.name} fragment {k}";')
@@ -141,7 +141,7 @@ def section_can() -> str:
             for k, group in enumerate(fragments(m)):
                 rows.append([
                     f"0x{base + k:03X}", dbc_message_name(m, sender, k), sender,
-                    str(1 + sum(f.size for f in group)), "seq, " + ", ".join(f.name for f in group),
+                    str(ROUTES[base + k].data_length), "seq, " + ", ".join(f.name for f in group),
                 ])
     rows.sort(key=lambda row: int(row[0], 16))
     return _table(["CAN id", "DBC message", "sender", "DLC", "data bytes in order"], rows)

@@ -6,15 +6,36 @@ numbers arrived and which were skipped (counted lost). A number ahead of the new
 new (the gap is counted lost); one behind it within the window is either a duplicate (already
 seen) or a reordered late arrival (it was counted lost, so `lost` is decremented); one further
 behind means the sender restarted its counter (`resync`).
+
+The sender's side is `SeqCounter`; `Receiver` gives the serial and CAN receivers their common
+`all_counters()`.
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from typing import Any
 
 WINDOW = 32
 _WINDOW_MASK = (1 << WINDOW) - 1
+
+
+def check_seq(seq: int) -> None:
+    if not 0 <= seq <= 0xFF:
+        raise ValueError(f"seq {seq} outside 0..255")
+
+
+class SeqCounter:
+    """A sender's sequence numbers: one counter per message id, 0, 1, ..., 255, 0, ..."""
+
+    def __init__(self) -> None:
+        self._next: dict[int, int] = {}
+
+    def next(self, msg_id: int) -> int:
+        seq = self._next.get(msg_id, 0)
+        self._next[msg_id] = (seq + 1) & 0xFF
+        return seq
 
 
 class SeqEvent(enum.Enum):
@@ -85,3 +106,13 @@ class SeqTracker:
             "seq_reordered": self.reordered,
             "seq_resync": self.resync,
         }
+
+
+class Receiver:
+    """Base of a receiver dataclass with a dataclass of rejection `counters` and a `seq` tracker."""
+
+    counters: Any
+    seq: SeqTracker
+
+    def all_counters(self) -> dict[str, int]:
+        return asdict(self.counters) | self.seq.counters()

@@ -3,8 +3,9 @@
 Each vector gives a message, its sequence number and sender, the field values (physical, as
 the decoder produces them), the raw integers, the serial frame and the CAN frames. `rejects`
 lists corrupted frames with the counter a conforming decoder must increment. `write()`
-regenerates the file from the examples below; `check()` verifies the codecs against the file
-and returns the mismatches, so a change of the codecs shows up as a diff of the file. A file
+regenerates the file from the examples below; `check()` verifies the codecs, the wire version,
+the schema hash and the CRC against the file and returns the mismatches, so a change of any of
+them shows up as a diff of the file. A file
 that cannot be read or does not have the structure above raises `VectorFileError`, whose
 message names the file and the entry.
 """
@@ -16,12 +17,12 @@ import json
 import re
 import struct
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from protocol import spec
 from protocol.can_mapping import CanReassembler, encode_can
 from protocol.codec import CODECS_BY_NAME, describe, make
-from protocol.crc import CRC_CHECK, CRC_NAME
+from protocol.crc import CRC_CHECK, CRC_NAME, crc16
 from protocol.framing import StreamDecoder, encode_frame
 
 VECTORS_PATH = Path(__file__).resolve().parent / "vectors.json"
@@ -89,13 +90,17 @@ def _rejects(state_frame: bytes) -> list[dict[str, str]]:
     ]
 
 
+def _hex16(value: int) -> str:
+    return f"0x{value:04X}"
+
+
 def build() -> dict[str, Any]:
     vectors = [_vector(*example) for example in _EXAMPLES]
     state_frame = bytes.fromhex(next(v["serial"] for v in vectors if v["message"] == "STATE"))
     return {
         "wire_version": spec.WIRE_VERSION,
         "schema_hash": f"0x{spec.SCHEMA_HASH:08X}",
-        "crc": {"name": CRC_NAME, "input": CRC_CHECK[0].decode(), "check": f"0x{CRC_CHECK[1]:04X}"},
+        "crc": {"name": CRC_NAME, "input": CRC_CHECK[0].decode(), "check": _hex16(CRC_CHECK[1])},
         "vectors": vectors,
         "rejects": _rejects(state_frame),
     }
@@ -114,9 +119,11 @@ _HEX = re.compile(r"(?:[0-9a-fA-F]{2})*")
 _TYPE_NAMES = {dict: "an object", list: "a list", str: "a string", int: "an integer"}
 
 
-def _show(value: Any, limit: int = 40) -> str:
-    text = json.dumps(value) if not isinstance(value, str) else repr(value)
-    return text if len(text) <= limit else text[:limit] + "..."
+def shorten(value: Any, limit: int = 40) -> str:
+    """`value` for an error message, cut to `limit` characters: a string quoted, anything else as JSON."""
+    text = value if isinstance(value, str) else json.dumps(value)
+    text = text if len(text) <= limit else text[:limit] + "..."
+    return repr(text) if isinstance(value, str) else text
 
 
 def _received(got: list[Any]) -> str:
@@ -129,10 +136,10 @@ class _Entry:
     def __init__(self, path: Path, where: str, value: Any) -> None:
         self.path, self.where = path, where
         if not isinstance(value, dict):
-            self.fail(f"expected an object, got {_show(value)}")
+            self.fail(f"expected an object, got {shorten(value)}")
         self.value = value
 
-    def fail(self, problem: str) -> None:
+    def fail(self, problem: str) -> NoReturn:
         raise VectorFileError(f"{self.path}: {self.where}: {problem}")
 
     def get(self, key: str, kind: type) -> Any:
@@ -140,13 +147,13 @@ class _Entry:
             self.fail(f"missing {key!r}")
         item = self.value[key]
         if not isinstance(item, kind) or (kind is int and isinstance(item, bool)):
-            self.fail(f"{key!r} must be {_TYPE_NAMES[kind]}, got {_show(item)}")
+            self.fail(f"{key!r} must be {_TYPE_NAMES[kind]}, got {shorten(item)}")
         return item
 
     def hex(self, key: str) -> bytes:
         text = self.get(key, str)
         if not _HEX.fullmatch(text):
-            self.fail(f"{key!r} is not a hex string: {_show(text)}")
+            self.fail(f"{key!r} is not a hex string: {shorten(text)}")
         return bytes.fromhex(text)
 
 
@@ -158,10 +165,10 @@ def _load(path: Path) -> dict[str, Any]:
     except (ValueError, RecursionError) as error:  # not UTF-8, not JSON, nested too deep
         raise VectorFileError(f"{path}: not a JSON file: {error}") from None
     if not isinstance(data, dict):
-        raise VectorFileError(f"{path}: expected a JSON object at the top level, got {_show(data)}")
+        raise VectorFileError(f"{path}: expected a JSON object at the top level, got {shorten(data)}")
     for key in ("vectors", "rejects"):
         if not isinstance(data.get(key, []), list):
-            raise VectorFileError(f"{path}: {key!r} must be a list, got {_show(data[key])}")
+            raise VectorFileError(f"{path}: {key!r} must be a list, got {shorten(data[key])}")
     return data
 
 
@@ -180,20 +187,20 @@ def _check_vector(path: Path, index: int, raw_vector: Any) -> list[str]:
         try:
             frames.append((int(can_id, 16), frame.hex("data")))
         except ValueError:
-            frame.fail(f"'id' is not a hex number: {_show(can_id)}")
+            frame.fail(f"'id' is not a hex number: {shorten(can_id)}")
     where = f"{name} seq {seq} ({sender})"
     codec = CODECS_BY_NAME.get(name)
     if codec is None:
         return [f"{where}: unknown message"]
     try:
         message = make(name, **fields)
-        raw_values = list(codec.raw_values(message))
+        raw_values = codec.raw_values(message)
         serial = encode_frame(message, seq).hex()
         expected_can = encode_can(message, seq, sender)
     except (TypeError, ValueError, OverflowError, struct.error) as error:  # FieldRangeError is a ValueError
         return [f"{where}: cannot encode the vector's fields: {error}"]
     errors = []
-    if raw_values != list(raw.values()):
+    if dict(zip((f.name for f in codec.spec.fields), raw_values)) != raw:
         errors.append(f"{where}: raw values differ")
     if serial != serial_bytes.hex():
         errors.append(f"{where}: serial encodes to {serial}, vector has {serial_bytes.hex()}")
@@ -217,8 +224,11 @@ def check(path: Path = VECTORS_PATH) -> list[str]:
     """
     data = _load(path)
     errors = []
+    wire_version = data.get("wire_version")
+    if type(wire_version) is not int or wire_version != spec.WIRE_VERSION:  # JSON true is not 1
+        errors.append(f"wire version {shorten(wire_version)} != {spec.WIRE_VERSION}")
     if data.get("schema_hash") != f"0x{spec.SCHEMA_HASH:08X}":
-        errors.append(f"schema hash {_show(data.get('schema_hash'))} != 0x{spec.SCHEMA_HASH:08X}")
+        errors.append(f"schema hash {shorten(data.get('schema_hash'))} != 0x{spec.SCHEMA_HASH:08X}")
     for index, v in enumerate(data.get("vectors", [])):
         errors += _check_vector(path, index, v)
     for index, raw_reject in enumerate(data.get("rejects", [])):
@@ -229,6 +239,23 @@ def check(path: Path = VECTORS_PATH) -> list[str]:
         count = getattr(decoder.counters, reason, None)
         if got or count != 1:
             errors.append(f"reject {reason}: decoded {_received(got)}, counter {count}")
+    errors += _check_crc(_Entry(path, "crc", data.get("crc")))
     if not data.get("vectors"):
         errors.append("no vectors")
+    return errors
+
+
+def _check_crc(entry: _Entry) -> list[str]:
+    """The file's CRC block names our CRC and its check value is what `crc16` computes."""
+    name, text, check_value = entry.get("name", str), entry.get("input", str), entry.get("check", str)
+    try:
+        expected = int(check_value, 16)
+    except ValueError:
+        entry.fail(f"'check' is not a hex number: {shorten(check_value)}")
+    errors = []
+    if name != CRC_NAME:
+        errors.append(f"crc name {shorten(name)} != {CRC_NAME!r}")
+    actual = crc16(text.encode(errors="surrogatepass"))
+    if actual != expected:
+        errors.append(f"crc of {shorten(text)} is {_hex16(actual)}, the file says {shorten(check_value)}")
     return errors

@@ -2,21 +2,17 @@
 
 from __future__ import annotations
 
-import enum
-
 from hypothesis import strategies as st
 
 from protocol import spec
-from protocol.codec import CODECS, MessageCodec
+from protocol.codec import CODECS, MessageCodec, valid_raws
 
 
 def raw_field(field: spec.Field) -> st.SearchStrategy[int]:
-    if field.enum is not None and issubclass(field.enum, enum.IntFlag):
-        return st.integers(0, sum(field.enum))
-    if field.enum is not None:
-        return st.sampled_from([member.value for member in field.enum])
-    lo, hi = field.raw_range
-    return st.integers(lo, hi)
+    raws = valid_raws(field)
+    if isinstance(raws, range):  # integers() favours the ends of the range
+        return st.integers(raws.start, raws.stop - 1)
+    return st.sampled_from(raws)
 
 
 def message_of(codec: MessageCodec) -> st.SearchStrategy:

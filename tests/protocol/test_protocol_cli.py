@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from auvhil.cli import main
+from protocol import generate
 from protocol.vectors import VECTORS_PATH
 
 REPO = Path(__file__).resolve().parents[2]
@@ -102,7 +103,7 @@ def test_vectors_check_passes_and_fails_on_a_tampered_file(capsys, tmp_path):
 @pytest.mark.parametrize("argv, expected", [
     (["encode", "ARM", "action=1", "--seq", "1"], "serial " + serial_of("ARM")),
     (["encode", "ARM", "action=5"], "cannot encode: action"),
-    (["budget"], "42.7% margin"),
+    (["budget"], generate.section_budget()),
     (["spec"], "| 0x21 | STATE |"),
 ])
 def test_other_actions(capsys, argv, expected):
@@ -115,6 +116,32 @@ def run_split(capsys, *argv) -> tuple[int, str, str]:
     code = main(["protocol", *argv])
     out = capsys.readouterr()
     return code, out.out, out.err
+
+
+def tampered(change) -> str:
+    """The committed vector file as JSON text, after `change(data)`."""
+    data = json.loads(VECTORS_PATH.read_text())
+    change(data)
+    return json.dumps(data)
+
+
+def _rename_raw_keys(data) -> None:
+    raw = data["vectors"][0]["raw"]
+    data["vectors"][0]["raw"] = dict(zip(reversed(list(raw)), raw.values()))  # same values, keys swapped
+
+
+@pytest.mark.parametrize("change, mismatch", [
+    (lambda data: data["crc"].update(check=f"0x{int(data['crc']['check'], 16) ^ 1:04X}"), "MISMATCH crc of '"),
+    (lambda data: data["crc"].update(name="CRC-16/XMODEM"), "MISMATCH crc name 'CRC-16/XMODEM'"),
+    (lambda data: data.update(wire_version=data["wire_version"] + 1), "MISMATCH wire version"),
+    (lambda data: data.update(wire_version=True), "MISMATCH wire version true"),
+    (_rename_raw_keys, "MISMATCH HELLO seq 0 (host): raw values differ"),
+])
+def test_vectors_check_fails_on_a_wrong_crc_block_wire_version_or_raw_keys(capsys, tmp_path, change, mismatch):
+    path = tmp_path / "vectors.json"
+    path.write_text(tampered(change))
+    code, out, err = run_split(capsys, "vectors", "--check", "--path", str(path))
+    assert code == 1 and out == f"{path}: 1 mismatches\n" and err.startswith(mismatch), err
 
 
 def test_decode_candump_line_with_a_bad_timestamp_is_counted_and_the_rest_decoded(capsys, tmp_path):
@@ -275,21 +302,26 @@ def test_decode_a_large_hex_capture_is_linear_in_memory(tmp_path, monkeypatch):
 
     frame = bytes.fromhex(serial_of("STATE"))
     line = " ".join(f"0x{b:02X}" for b in frame) + "\n"  # 0x prefixes and separators to strip
-    n = 3_000_000 // len(line)
-    capture = tmp_path / "capture.hex"
-    capture.write_text(line * n)
-    size = capture.stat().st_size
-    out = _LineCounter()
-    monkeypatch.setattr(sys, "stdout", out)
-    tracemalloc.start()
-    try:
-        code = main(["protocol", "decode", "--strict", str(capture)])
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    assert code == 0
-    assert out.lines == n + 1 and f"frames_ok={n} " in out.last and "bytes_discarded=0" in out.last
-    assert peak < 10 * size, f"peak {peak / 1e6:.1f} MB for a {size / 1e6:.1f} MB capture"
+    monkeypatch.setattr(sys, "stdout", _LineCounter())
+    main(["protocol", "decode", "--hex", serial_of("STATE")])  # the lazy imports, not measured below
+    peaks, sizes = [], []
+    for n in (100_000 // len(line), 200_000 // len(line)):  # 300 KB in all
+        capture = tmp_path / f"capture{n}.hex"
+        capture.write_text(line * n)
+        out = _LineCounter()
+        monkeypatch.setattr(sys, "stdout", out)
+        tracemalloc.start()
+        try:
+            code = main(["protocol", "decode", "--strict", str(capture)])
+            peaks.append(tracemalloc.get_traced_memory()[1])
+        finally:
+            tracemalloc.stop()
+        sizes.append(capture.stat().st_size)
+        assert code == 0
+        assert out.lines == n + 1 and f"frames_ok={n} " in out.last and "bytes_discarded=0" in out.last
+        assert peaks[-1] < 10 * sizes[-1], f"peak {peaks[-1] / 1e6:.2f} MB for a {sizes[-1] / 1e6:.2f} MB capture"
+    # Linear: twice the capture, about twice the peak (measured 2.0); quadratic would be 4x.
+    assert peaks[1] / peaks[0] < 1.25 * sizes[1] / sizes[0], (peaks, sizes)
 
 
 def test_hex_detection_matches_the_token_grammar():

@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from protocol_strategies import message_of, messages, raw_field
 
 from protocol import spec
-from protocol.codec import CODECS, FieldRangeError, codec_of, decode_payload, encode_payload, make, to_raw
-from protocol.crc import CRC_CHECK, crc16
+from protocol.codec import CODECS, FieldRangeError, codec_of, decode_payload, encode_payload, make, to_raw, zeros
+from protocol.crc import crc16
 
 
 def crc16_bitwise(data: bytes) -> int:
@@ -26,7 +26,6 @@ def crc16_bitwise(data: bytes) -> int:
 
 
 def test_crc_is_ccitt_false_by_catalogue_check_value():
-    assert CRC_CHECK == (b"123456789", 0x29B1)
     assert crc16(b"123456789") == 0x29B1
     assert crc16_bitwise(b"123456789") == 0x29B1
     assert crc16(b"") == 0xFFFF  # init 0xFFFF, no xorout: not XMODEM (0x0000) nor KERMIT
@@ -95,9 +94,8 @@ def test_rounding_is_half_away_from_zero():
      ("cmd_cycle", -1), ("cmd_cycle", 1.5), ("flags", 0x80)],
 )
 def test_out_of_range_values_are_refused_not_wrapped(field_name, value):
-    state = make("STATE", **{f.name: 0 if f.scale is None else 0.0 for f in spec.BY_NAME["STATE"].fields})
     with pytest.raises(FieldRangeError, match=field_name):
-        encode_payload(dataclasses.replace(state, **{field_name: value}))
+        encode_payload(dataclasses.replace(zeros("STATE"), **{field_name: value}))
 
 
 def test_enum_fields_refuse_undefined_values():

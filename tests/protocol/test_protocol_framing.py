@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from protocol_strategies import messages
 
 from protocol import spec
-from protocol.codec import make
+from protocol.codec import make, zeros
 from protocol.framing import (
     MAX_FRAME_SIZE,
     REJECT_REASONS,
@@ -33,10 +33,6 @@ def decode_all(pieces) -> tuple[list, StreamDecoder]:
 def split(data: bytes, cuts: list[int]) -> list[bytes]:
     points = sorted({c % (len(data) + 1) for c in cuts})
     return [data[a:b] for a, b in zip([0] + points, points + [len(data)])]
-
-
-def zeros(name: str):
-    return make(name, **{f.name: 0 if f.scale is None else 0.0 for f in spec.BY_NAME[name].fields})
 
 
 SENTINEL = make("HEARTBEAT", uptime_ms=0xA55A_A55A, mode=1)  # markers inside its own payload

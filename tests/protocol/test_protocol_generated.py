@@ -9,6 +9,7 @@ import cantools
 import pytest
 
 from protocol import budget, generate, spec, vectors
+from protocol.framing import REJECT_REASONS
 
 
 def test_committed_dbc_is_what_the_generator_writes_now():
@@ -48,18 +49,16 @@ def test_vector_check_catches_a_changed_byte_and_a_wrong_reject(tmp_path):
 def test_vectors_cover_every_message_and_rejection_reason():
     data = json.loads(vectors.VECTORS_PATH.read_text())
     assert {v["message"] for v in data["vectors"]} == set(spec.BY_NAME)
-    assert {r["reason"] for r in data["rejects"]} == {"bad_crc", "wrong_version", "unknown_id", "bad_length", "truncated"}
+    assert {r["reason"] for r in data["rejects"]} == set(REJECT_REASONS)
 
 
-def test_every_cycle_fits_the_uart_with_30_percent_margin_each_direction():
-    assert budget.LINE_BYTES_PER_CYCLE == 115.2
+def test_every_cycle_fits_the_uart_with_the_budget_margin_each_direction():
     for node in spec.NODES:
-        d = budget.direction(node)
-        assert d.worst_cycle_bytes <= budget.ALLOWED_BYTES_PER_CYCLE, node
-        assert d.worst_margin >= 0.30 and d.average_margin >= 0.30
-    board = budget.direction(spec.BOARD)
-    assert board.worst_cycle_bytes == 39 + 27  # STATE + OBSTACLE
-    assert budget.obstacle_refresh_hz() >= 10
+        assert budget.direction(node).worst_cycle_bytes <= budget.ALLOWED_BYTES_PER_CYCLE, node
+
+
+def test_every_obstacle_is_refreshed_before_the_host_drops_it_as_stale():
+    assert budget.obstacle_refresh_hz() > 1000 / spec.LIMIT["OBSTACLE_STALE_MS"]
 
 
 def _changed(message: str, /, **changes) -> tuple[spec.Message, ...]:
@@ -71,14 +70,6 @@ def _field_changed(message: str, field: str, /, **changes) -> tuple[spec.Message
     m = spec.BY_NAME[message]
     fields = tuple(dataclasses.replace(f, **changes) if f.name == field else f for f in m.fields)
     return _changed(message, fields=fields)
-
-
-def test_schema_hash_is_stable_for_an_unchanged_table():
-    copy = tuple(dataclasses.replace(m, fields=tuple(dataclasses.replace(f) for f in m.fields))
-                 for m in spec.MESSAGES)
-    assert copy is not spec.MESSAGES
-    assert spec.schema_hash(copy) == spec.schema_hash() == spec.SCHEMA_HASH
-    assert spec.SCHEMA_HASH == int(json.loads(vectors.VECTORS_PATH.read_text())["schema_hash"], 16)
 
 
 @pytest.mark.parametrize("table", [

@@ -5,7 +5,7 @@ from __future__ import annotations
 from hypothesis import given
 from hypothesis import strategies as st
 
-from protocol.codec import make
+from protocol.codec import make, zeros
 from protocol.framing import StreamDecoder, encode_frame
 from protocol.sequence import WINDOW, SeqEvent, SeqTracker
 
@@ -69,8 +69,7 @@ def test_any_shuffle_with_drops_counts_exactly_the_missing_frames(order, dropped
 
 
 def test_decoder_reports_sequence_events_per_message_id():
-    state = make("STATE", **{f: 0 for f in ("board_time_us", "cmd_cycle", "flags")},
-                 **{f: 0.0 for f in ("x", "y", "z", "phi", "theta", "psi", "u", "v", "w", "p", "q", "r")})
+    state = zeros("STATE")
     beat = make("HEARTBEAT", uptime_ms=1, mode=0)
     stream = [(state, 0), (beat, 0), (state, 1), (state, 3), (state, 3), (beat, 1), (state, 2)]
     decoder = StreamDecoder()
