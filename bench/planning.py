@@ -4,9 +4,11 @@
 
 Reports, per destination: IIFDS whole-path time (median of N runs) at the scenario's step and
 at 0.1 s, A* time at the given resolution (median of M runs), their ratio; and the per-step
-cost of one planning step as the control loop calls it (`host.iifds.flow_velocity` with a
-prepared field: median and p99 in microseconds), the compiled kernel alone called from a compiled
-loop over the same points (median over rounds of the mean per step), plus the numpy form for comparison.
+cost of one planning step called from Python (`host.iifds.flow_velocity` with a prepared field:
+median and p99 in microseconds; the control loop itself makes one compiled
+`host.iifds_scalar.horizon` call per cycle instead), the compiled kernel alone called from a
+compiled loop over the same points (median over rounds of the mean per step), plus the numpy
+form for comparison.
 """
 
 from __future__ import annotations

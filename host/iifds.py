@@ -16,7 +16,8 @@ Singular cases never produce NaN; each has a status (`Status`) and a documented 
   stagnation (|u_bar|~0) -> move at speed V along the tangent t of the most heavily weighted obstacle
   n vertical (t1 = 0)    -> the tangent frame falls back to x' = x, y' = +-y (still orthogonal to n)
   coincident obstacles   -> equal weights: the same field as one of them (no special case needed)
-Trap and budget are properties of a sequence of steps: host/path_planning.py detects them.
+Trap and budget are properties of a sequence of steps: host/path_planning.py `plan_path` detects
+them (in the compiled loop host/iifds_scalar.py `plan_steps`).
 """
 
 from __future__ import annotations

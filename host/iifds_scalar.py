@@ -301,7 +301,7 @@ def plan_steps(goal, obs_seq, moving, prm, pts, n, best, since, stagnations, ste
 
 @numba.njit(cache=True)
 def _tapered(px, py, pz, goal, obs, tau, moving, prm, decel):
-    """IIFDS flow at P, speed tapered to reach zero at the goal (IifdsReference._velocity)."""
+    """IIFDS flow at P, speed tapered to reach zero at the goal: v = min(|u_bar|, sqrt(2 decel d_goal))."""
     gx, gy, gz = goal[0], goal[1], goal[2]
     rx, ry, rz = gx - px, gy - py, gz - pz
     d_goal = math.sqrt(rx * rx + ry * ry + rz * rz)
@@ -337,9 +337,9 @@ def _advance(p, goal, obs, tau, moving, prm, decel, dt, out):
 
 
 @numba.njit(cache=True)
-def horizon(carrot, goal, obs, moving, prm, decel, carrot_dt, step_s, extrapolate_s, nodes, vels):
+def horizon(carrot, goal, obs, moving, prm, decel, carrot_dt, step_s, nodes, vels):
     """One IifdsReference cycle: advance the carrot by carrot_dt (0: not at all), then roll the
-    N + 1 nodes from it, node k with the obstacles at centre + k extrapolate_s velocity.
+    N + 1 nodes from it step_s apart, node k with the obstacles at centre + k step_s velocity.
 
     carrot (3,) is updated in place; nodes, vels (N + 1, 3) are filled. Returns node 0's status.
     """
@@ -350,7 +350,7 @@ def horizon(carrot, goal, obs, moving, prm, decel, carrot_dt, step_s, extrapolat
     status0 = OK
     nodes[0, 0], nodes[0, 1], nodes[0, 2] = carrot[0], carrot[1], carrot[2]
     for k in range(N + 1):
-        tau = k * extrapolate_s if moving else 0.0
+        tau = k * step_s if moving else 0.0
         if k < N:
             ux, uy, uz, st = _advance(nodes[k], goal, obs, tau, moving, prm, decel, step_s, nodes[k + 1])
         else:

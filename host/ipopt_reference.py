@@ -2,7 +2,7 @@
 
 Same decision vector z, same cost (z - z_ref)^T H (z - z_ref), same multiple-shooting dynamics
 (the shared model through the same discrete F), same thrust and state bounds. `nlpsol`, not
-Opti (Opti adds about 12 ms per call, REFERENCES.md). Warm-started from the shifted previous
+Opti (Opti adds about 12 ms per call, ../shared/REFERENCES.md). Warm-started from the shifted previous
 plan and the previous multipliers.
 """
 

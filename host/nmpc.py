@@ -83,10 +83,11 @@ class NmpcController:
         else:
             self.solver = GaussNewtonSqp(pr, cfg)
         self.max_iterations = 1 if cfg.mode == "rti" else (cfg.max_sqp_iterations if cfg.mode == "sqp" else 0)
-        self.env = np.zeros(9)
+        self.env = np.zeros(9)   # the model's current / disturbance input p: none is known
         self._shift = min(1.0, self.period_s / pr.dt)
-        self._zref = np.zeros(pr.nz)
-        self._xref = np.zeros((pr.N, NX))
+        # z_ref: the u_ref part is filled once; _state_reference writes x_1..x_N into the view _xref
+        self._zref = pr.reference_vector(np.zeros((pr.N, NX)))
+        self._xref = self._zref[:NX * pr.N].reshape(pr.N, NX)
         self.reset()
         self.setup_time_s = time.perf_counter() - t0
 
@@ -96,17 +97,6 @@ class NmpcController:
         self._plan: np.ndarray | None = None
         self._failures = 0
         self.solver.reset()
-
-    def set_environment(self, current_ned_mps=None, disturbance_body=None) -> None:
-        """Tell the prediction model a known current / body disturbance (default none)."""
-        if current_ned_mps is not None:
-            self.env[0:3] = current_ned_mps
-        if disturbance_body is not None:
-            self.env[3:9] = disturbance_body
-
-    @property
-    def horizon(self) -> int:
-        return self.problem.N
 
     @property
     def prediction_step_s(self) -> float:
@@ -124,7 +114,7 @@ class NmpcController:
         reason = self._state_reference(x, window)
         if reason:
             return self._fallback(t0, reason)
-        zref = pr.reference_vector(self._xref)
+        zref = self._zref
         res = self._solve(x, zref, self._initial_guess(x), t0)
         if res.data_invalid and self._plan is not None:
             # The QP data at the shifted plan were rejected (its prediction diverged): try once
@@ -153,7 +143,8 @@ class NmpcController:
             return SolveResult(None, "failed", 0, 0, f"{type(exc).__name__}: {exc}")
 
     def _state_reference(self, x: np.ndarray, window) -> str:
-        """Fill self._xref (N, 12) for x_1..x_N from the window; '' or why it is unusable."""
+        """Fill self._xref (N, 12) for x_1..x_N (the state part of self._zref) from the window;
+        '' or why it is unusable."""
         pr = self.problem
         N = pr.N
         try:
@@ -169,7 +160,6 @@ class NmpcController:
             return f"reference step {step} s != prediction step {pr.dt} s"
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(yaw))):
             return "reference not finite"
-        yr = getattr(window, "yaw_rate_radps", None)
         xr = self._xref
         xr[:] = 0.0
         xr[:, 0:3] = pos[1:]
@@ -181,23 +171,19 @@ class NmpcController:
             xr[:, 6] = c * vn + s * ve        # R_z(psi)^T v: the body velocity of a level vehicle
             xr[:, 7] = -s * vn + c * ve
             xr[:, 8] = vel[1:, 2]
-            if yr is not None:
-                yr = np.asarray(yr, dtype=float).reshape(-1)
-                if yr.shape == (N + 1,) and np.all(np.isfinite(yr)):
-                    xr[:, 11] = yr[1:]
         return ""
 
     def _initial_guess(self, x: np.ndarray) -> np.ndarray:
         if self._plan is None:
             return self._cold_guess(x)
-        return self._shifted(self._plan, x)
+        return self._shifted(self._plan)
 
     def _cold_guess(self, x: np.ndarray) -> np.ndarray:
         """The measured state held over the horizon, u_ref on every node."""
         pr = self.problem
         return pr.join(np.tile(x, (pr.N, 1)), np.tile(pr.u_ref, (pr.N, 1)))
 
-    def _shifted(self, z: np.ndarray, x: np.ndarray | None) -> np.ndarray:
+    def _shifted(self, z: np.ndarray) -> np.ndarray:
         """The plan moved forward by one control period (linear interpolation between the
         prediction nodes; the last node extrapolated, the last input held)."""
         pr = self.problem
@@ -219,7 +205,7 @@ class NmpcController:
         qp_it = 0 if res is None else res.qp_iterations
         sqp_it = 0 if res is None else res.iterations
         if self._plan is not None and self._failures <= self.cfg.fallback_cycles:
-            self._plan = self._shifted(self._plan, None)
+            self._plan = self._shifted(self._plan)
             states, inputs = self.problem.split(self._plan)
             u = inputs[0]
             if np.all(np.isfinite(u)):

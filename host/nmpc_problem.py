@@ -109,7 +109,10 @@ class HorizonProblem:
             H[self.xs(k + 1), self.xs(k + 1)] = self.P_terminal if k == N - 1 else self.Q
             H[self.us(k), self.us(k)] = self.R
         self.H = H
-        cs = np.concatenate([np.ones(NX * N), np.full(nu * N, self.limit)])
+        # QP scaling (docs/CONTROLLER.md): thrusts enter the QP as f / limit and the thrust-bound
+        # rows are divided by the limit, so every variable and row is O(1) and the Hessian's
+        # spread is the weights' (w1 : w3 normalised), not w1 : w3 / limit^2.
+        self.col_scale = cs = np.concatenate([np.ones(NX * N), np.full(nu * N, self.limit)])
         self.P_scaled_upper = sp.triu(sp.csc_matrix(2.0 * H * np.outer(cs, cs)), format="csc")
         # l, u templates: dynamics rows get the rhs each call, the rest is constant.
         self.l0 = np.empty(self.m)
@@ -122,7 +125,7 @@ class HorizonProblem:
             self.u0[sl] = np.tile(np.minimum(hi[self.bounded_states], 1e20), N)
         # scale for convergence tests: m, rad, m/s, rad/s for states; thrust / limit for inputs
         self.step_scale = np.concatenate([np.ones(NX * N), np.full(nu * N, 1.0 / self.limit)])
-        self.l_bounds, self.u_bounds = self.l0, self.u0  # in the scaled rows of the QP
+        self._u_ref_tiled = np.tile(self.u_ref, N)
 
         self._build_symbolic()
         self.compiled = self._load_linearisation()
@@ -223,10 +226,6 @@ class HorizonProblem:
         self._values = np.empty(len(src))
         self._values[:n_const] = const_vals
         self._n_const = n_const
-        # QP scaling (docs/CONTROLLER.md): thrusts enter the QP as f / limit and the thrust-bound
-        # rows are divided by the limit, so every variable and row is O(1) and the Hessian's
-        # spread is the weights' (w1 : w3 normalised), not w1 : w3 / limit^2.
-        self.col_scale = np.concatenate([np.ones(NX * N), np.full(nu * N, self.limit)])
         self.row_scale = np.ones(self.m)
         self.row_scale[self.n_dyn:self.n_dyn + self.n_ubound] = 1.0 / self.limit
         cols_of_nz = np.repeat(np.arange(self.nz), np.diff(self._a_indptr))
@@ -330,5 +329,6 @@ class HorizonProblem:
 
     # --- reference --------------------------------------------------------------------
     def reference_vector(self, xref: np.ndarray) -> np.ndarray:
-        """z_ref from the state reference (N, 12) for x_1..x_N and u_ref for every input."""
-        return np.concatenate([xref.reshape(-1), np.tile(self.u_ref, self.N)])
+        """z_ref (a new array) from the state reference (N, 12) for x_1..x_N and u_ref for every
+        input. The controller calls it once and then rewrites the state part in place."""
+        return np.concatenate([np.asarray(xref).reshape(-1), self._u_ref_tiled])

@@ -1,14 +1,15 @@
-"""The two uses of the IIFDS planner the paper names (section 3.1):
+"""Whole-path IIFDS planning (paper section 3.1), `plan_path`: integrate P_next = P + u_bar dt
+(eq. 32) from the start to the goal, with obstacles taken where they are at each time (static:
+one snapshot; moving: a callable t -> snapshot).
 
-* whole-path planning, `plan_path`: integrate P_next = P + u_bar dt (eq. 32) from the start to
-  the goal, with obstacles taken where they are at each time (static: one snapshot; moving: a
-  callable t -> snapshot);
-* dynamic replanning inside the control loop, `Replanner.next_reference`: one step from the
-  current position and the obstacle snapshot just received, every cycle.
+A path ends on the goal (REACHED), a trap (the best distance to the goal has not shrunk by
+trap_progress_m for trap_steps steps: TRAPPED) or the step budget (BUDGET); the stepping and the
+trap detection are the compiled loop host/iifds_scalar.py `plan_steps`. No clock is read here:
+callers time what they want to time.
 
-Both stop for good on the same conditions: the goal (REACHED / AT_GOAL), a trap (the best
-distance to the goal has not shrunk by trap_progress_m for trap_steps steps) and, for the
-whole path, the step budget. No clock is read here: callers time what they want to time.
+The other use the paper names, dynamic replanning every control cycle, is not here: the loop
+uses host/reference.py `IifdsReference` (a carrot advanced along the flow plus the NMPC's
+horizon, one compiled call per cycle).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from host import iifds_scalar as kernel
-from host.iifds import STATUS_OF_CODE, Field, Status, gamma_and_normal, next_point, prepare
+from host.iifds import STATUS_OF_CODE, Field, Status, gamma_and_normal, prepare
 from host.planner_config import PlannerConfig
 from vehicle.obstacles import ObstacleSnapshot
 
@@ -39,22 +40,6 @@ class PathResult:
     @property
     def reached(self) -> bool:
         return self.status is Status.REACHED
-
-
-class _TrapDetector:
-    """No progress for `steps` steps: the best goal distance did not shrink by `progress_m`."""
-
-    def __init__(self, steps: int, progress_m: float) -> None:
-        self.steps, self.progress_m = steps, progress_m
-        self.best = math.inf
-        self.since = 0
-
-    def update(self, d_goal: float) -> bool:
-        if d_goal < self.best - self.progress_m:
-            self.best, self.since = d_goal, 0
-        else:
-            self.since += 1
-        return self.since >= self.steps
 
 
 def _inside(point: np.ndarray, f: Field) -> bool:
@@ -117,40 +102,3 @@ def plan_path(start_m, goal_m, obstacles: ObstaclesAt, cfg: PlannerConfig, t0_s:
     points = pts[:n].copy()
     times = t0_s + dt * np.arange(n)
     return PathResult(points, times, status, n - 1, stagnations, message)
-
-
-@dataclass(frozen=True)
-class Reference:
-    """What the control loop gets every cycle."""
-
-    point_m: np.ndarray      # next reference position (eq. 32)
-    velocity_mps: np.ndarray  # u_bar: the reference velocity along the path
-    status: Status
-
-
-class Replanner:
-    """Dynamic replanning every control cycle (section 3.1: 'dynamically update the next
-    reference position based on its own position and environment information').
-
-    Stateless apart from the trap detector: the reference is recomputed from the vehicle's
-    measured position and the current obstacle snapshot each call, so disturbances and moving
-    obstacles are taken into account at once. `step_s` is the look-ahead of the reference
-    point (the control period, or a longer horizon step).
-    """
-
-    def __init__(self, goal_m, cfg: PlannerConfig, step_s: float | None = None) -> None:
-        self.goal_m = np.asarray(goal_m, dtype=float).reshape(3)
-        self.cfg = cfg
-        self.step_s = cfg.step_s if step_s is None else step_s
-        self._trap = _TrapDetector(cfg.trap_steps, cfg.trap_progress_m)
-        self.trapped = False
-
-    def next_reference(self, position_m, obstacles: ObstacleSnapshot | Field) -> Reference:
-        p = np.asarray(position_m, dtype=float).reshape(3)
-        point, u_bar, status = next_point(p, self.goal_m, obstacles, self.cfg, self.step_s)
-        if status is not Status.AT_GOAL and self._trap.update(math.dist(p, self.goal_m)):
-            self.trapped = True
-        if self.trapped and status is Status.OK:
-            status = Status.TRAPPED  # still gives the flow's point: the caller decides what to do
-        return Reference(point, u_bar, status)
-

@@ -9,27 +9,30 @@ the reference k prediction steps later.
   experiment). A carrot point is advanced along the IIFDS flow (eq. 31-32, host/iifds.py) from
   the previous carrot by one control period with the obstacle snapshot just received; the
   horizon is rolled forward from the carrot with the same flow, obstacles extrapolated by their
-  velocities. The speed tapers to zero at the goal (v = min(u_bar, sqrt(2 a d_goal))) and the
-  carrot slows and stops when it leads the vehicle by more than `max_lead_m` (a lagging
-  vehicle is waited for, not abandoned).
+  velocities (both in one compiled call per cycle, host/iifds_scalar.py `horizon`). The speed
+  tapers to zero at the goal (v = min(u_bar, sqrt(2 a d_goal))) and the carrot slows and stops
+  when it leads the vehicle by more than `max_lead_m` (a lagging vehicle is waited for, not
+  abandoned).
 * `PathReference`: a precomputed path (A* or whole-path IIFDS) parametrised by arc length and
   flown at speed V with a trapezoidal speed profile (accelerate from the initial speed, stop
   at the end), for Table 5.
 
 Heading: the vehicle is fully actuated; the yaw reference is constant, the direction from the
-start to the goal (`yaw_mode="goal"`), or the path tangent (`"tangent"`); REFERENCES.md reports
-it hardly matters for tracking.
+start to the goal (`yaw_mode="goal"`), or the path tangent (`"tangent"`); ../shared/REFERENCES.md
+(outside the repo) reports it hardly matters for tracking.
+
+Reaching the goal is the loop's business (host/loop.py checks the vehicle against the
+scenario's goal tolerance), not the window's.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from host import iifds_scalar as kernel
-from host.iifds import STATUS_OF_CODE, prepare
 from host.planner_config import PlannerConfig
 from vehicle.obstacles import ObstacleSnapshot
 
@@ -41,17 +44,13 @@ class ReferenceWindow:
     yaw_rad: np.ndarray              # (N + 1,)
     step_s: float                    # time between nodes (= the controller's prediction step)
     path_point_m: np.ndarray         # (3,) the current reference point on the planned path
-    goal_reached: bool               # the vehicle is within the goal tolerance of the last goal
-    yaw_rate_radps: np.ndarray | None = None   # (N + 1,) or None (= 0)
-    status: str = "ok"               # planner status of node 0 (host.iifds.Status values)
-    speed_mps: float = 0.0           # reference speed at node 0
 
 
-def hold_window(position_m, yaw_rad: float, horizon: int, step_s: float, goal_reached: bool = True) -> ReferenceWindow:
+def hold_window(position_m, yaw_rad: float, horizon: int, step_s: float) -> ReferenceWindow:
     """A window that holds one pose with zero velocity (station keeping, tests)."""
     p = np.tile(np.asarray(position_m, dtype=float).reshape(1, 3), (horizon + 1, 1))
     return ReferenceWindow(p, np.zeros((horizon + 1, 3)), np.full(horizon + 1, float(yaw_rad)), step_s,
-                           p[0].copy(), goal_reached)
+                           p[0].copy())
 
 
 def _yaw_of(mode, start, goal, tangent):
@@ -66,11 +65,15 @@ def _yaw_of(mode, start, goal, tangent):
 
 
 class PathReference:
-    """A fixed polyline flown at speed V along its arc length (trapezoidal speed profile)."""
+    """A fixed polyline flown at speed V along its arc length (trapezoidal speed profile).
+
+    Time 0 of the profile is the time of the first `update`. `goal_tolerance_m` is accepted
+    and kept as an attribute for callers that pass it (bench/tracking_tables.py); the window
+    does not use it (the loop checks the goal).
+    """
 
     def __init__(self, points_m, horizon: int, step_s: float, speed_mps: float = 1.0, accel_mps2: float = 0.5,
-                 initial_speed_mps: float = 0.0, goal_tolerance_m: float = 0.1, yaw_mode="goal",
-                 t0_s: float | None = None) -> None:
+                 initial_speed_mps: float = 0.0, goal_tolerance_m: float = 0.1, yaw_mode="goal") -> None:
         pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
         keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-12])
         self.points_m = pts = pts[keep]
@@ -82,11 +85,10 @@ class PathReference:
         self.tangents = np.diff(pts, axis=0) / seg[:, None]
         self.N, self.step_s = horizon, step_s
         self.speed, self.accel = speed_mps, accel_mps2
-        self.goal_m = pts[-1]
         self.goal_tolerance_m = goal_tolerance_m
         self.yaw_mode = yaw_mode
         self._yaw_const = _yaw_of(yaw_mode, pts[0], pts[-1], None) if yaw_mode != "tangent" else None
-        self.t0_s = t0_s
+        self.t0_s: float | None = None
         # speed profile v(s) = min(V, sqrt(v0^2 + 2 a s), sqrt(2 a (L - s))), tabulated in time
         dt = 0.002
         ts, ss, vs = [0.0], [0.0], [min(initial_speed_mps, speed_mps)]
@@ -101,9 +103,6 @@ class PathReference:
             vs.append(v if s < L else 0.0)
         self._t_tab, self._s_tab, self._v_tab = np.array(ts), np.array(ss), np.array(vs)
         self.duration_s = float(ts[-1])
-
-    def reset(self) -> None:
-        self.t0_s = None
 
     def _at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         i = np.clip(np.searchsorted(self.s_nodes, s, side="right") - 1, 0, len(self.tangents) - 1)
@@ -121,35 +120,45 @@ class PathReference:
             yaw = np.unwrap(np.arctan2(tan[:, 1], tan[:, 0]))
         else:
             yaw = np.full(self.N + 1, self._yaw_const)
-        reached = x is not None and bool(np.linalg.norm(np.asarray(x)[0:3] - self.goal_m) <= self.goal_tolerance_m)
-        return ReferenceWindow(pos, vel, yaw, self.step_s, pos[0].copy(), reached, speed_mps=float(v[0]))
+        return ReferenceWindow(pos, vel, yaw, self.step_s, pos[0].copy())
 
 
 _NO_OBSTACLES = np.zeros((0, kernel.NCOL))
+
+
+def _obstacle_table(snap: ObstacleSnapshot) -> tuple[np.ndarray, bool]:
+    """(obstacle table, some obstacle moves) of a snapshot for the compiled kernels: the one
+    compiled call of host.iifds.prepare, without the numpy Field it also builds."""
+    table, _, moving = kernel.obstacle_table(np.asarray(snap.centers_m, dtype=float).reshape(-1, 3),
+                                             np.asarray(snap.velocities_mps, dtype=float).reshape(-1, 3),
+                                             np.asarray(snap.axes_m, dtype=float).reshape(-1, 3),
+                                             np.asarray(snap.exponents, dtype=float).reshape(-1, 3))
+    return table, moving
 
 
 @dataclass
 class _IifdsState:
     carrot: np.ndarray | None = None
     t_last: float | None = None
-    history: list = field(default_factory=list)
 
 
 class IifdsReference:
     """Dynamic IIFDS replanning every control cycle: carrot + horizon rolled along the flow."""
 
     def __init__(self, goal_m, planner_cfg: PlannerConfig, horizon: int, step_s: float,
-                 decel_mps2: float = 0.5, max_lead_m: float = 0.3, goal_tolerance_m: float = 0.1,
-                 yaw_mode="goal", start_m=None, record: bool = True) -> None:
+                 decel_mps2: float = 0.5, max_lead_m: float = 0.3, yaw_mode="goal", start_m=None) -> None:
         self.goal_m = np.asarray(goal_m, dtype=float).reshape(3)
         self.cfg = planner_cfg
         self.N, self.step_s = horizon, step_s
         self.decel = decel_mps2
         self.max_lead_m = max_lead_m
-        self.goal_tolerance_m = goal_tolerance_m
         self.yaw_mode = yaw_mode
         self.start_m = None if start_m is None else np.asarray(start_m, dtype=float)
-        self.record = record
+        # the kernels' arguments that never change, converted once
+        self._prm = kernel.params(planner_cfg)
+        self._decel = float(decel_mps2)
+        self._step = float(step_s)
+        self._yaw_fill: np.ndarray | None = None   # "goal" / fixed yaw: the constant window, read-only
         self.reset()
         self._load_kernels()
 
@@ -161,20 +170,15 @@ class IifdsReference:
         """Call the compiled kernels once now, with the argument types of a real cycle: loading
         them from numba's cache takes ~0.25 s, which belongs to set-up, not to cycle 0."""
         one = np.zeros((1, 3))
-        prepare(ObstacleSnapshot(one, one, np.ones((1, 3)), np.ones((1, 3))))
-        kernel.horizon(self.goal_m.copy(), self.goal_m, _NO_OBSTACLES, False, kernel.params(self.cfg),
-                       float(self.decel), 0.0, float(self.step_s), float(self.step_s),
-                       np.empty((self.N + 1, 3)), np.empty((self.N + 1, 3)))
-
-    @property
-    def points_m(self) -> np.ndarray:
-        """Every carrot so far (the replanned path), (M, 3)."""
-        return np.array(self._s.history) if self._s.history else np.zeros((0, 3))
+        _obstacle_table(ObstacleSnapshot(one, one, np.ones((1, 3)), np.ones((1, 3))))
+        kernel.horizon(self.goal_m.copy(), self.goal_m, _NO_OBSTACLES, False, self._prm, self._decel, 0.0,
+                       self._step, np.empty((self.N + 1, 3)), np.empty((self.N + 1, 3)))
 
     def update(self, t_s: float, x, obstacles: ObstacleSnapshot | None) -> ReferenceWindow:
         st = self._s
         pos = np.asarray(x, dtype=float)[0:3]
-        f = prepare(obstacles) if obstacles is not None and obstacles.count else None
+        table, moving = (_obstacle_table(obstacles) if obstacles is not None and obstacles.count
+                         else (_NO_OBSTACLES, False))
         pos_finite = bool(np.isfinite(pos).all())
         if st.carrot is None or not np.isfinite(st.carrot).all():
             st.carrot = pos.copy() if pos_finite else (self.start_m if self.start_m is not None
@@ -190,25 +194,16 @@ class IifdsReference:
             factor = min(1.0, max(0.0, 2.0 * (1.0 - lead / self.max_lead_m)))
             carrot_dt = dt * factor
             st.t_last = t_s
-        # carrot advance, then horizon nodes k = 0..N from the carrot, obstacles extrapolated to
-        # t + k step: one call of the compiled loop (host/iifds_scalar.py `horizon`, the same
-        # steps as _advance / _velocity)
+        # carrot advance (in place), then horizon nodes k = 0..N from the carrot, obstacles
+        # extrapolated to t + k step: one call of the compiled loop (host/iifds_scalar.py
+        # `horizon`, built from iifds_scalar._advance / _tapered)
         nodes = np.empty((self.N + 1, 3))
         vels = np.empty((self.N + 1, 3))
-        carrot = np.array(st.carrot, dtype=float)
-        table, moving = (f.table, f.moving) if f is not None else (_NO_OBSTACLES, False)
-        code = kernel.horizon(carrot, self.goal_m, table, moving, kernel.params(self.cfg), float(self.decel),
-                              carrot_dt, float(self.step_s), float(self.step_s), nodes, vels)
-        st.carrot = carrot
-        if self.record:
-            st.history.append(carrot.copy())
-        status0 = STATUS_OF_CODE[code]
-        yaw = self._yaw(nodes, vels)
-        reached = bool(pos_finite and math.dist(pos, self.goal_m) <= self.goal_tolerance_m)
-        return ReferenceWindow(nodes, vels, yaw, self.step_s, nodes[0].copy(), reached,
-                               status=str(status0.value), speed_mps=math.hypot(*vels[0]))
+        kernel.horizon(st.carrot, self.goal_m, table, moving, self._prm, self._decel, carrot_dt, self._step,
+                       nodes, vels)
+        return ReferenceWindow(nodes, vels, self._yaw(vels), self.step_s, nodes[0].copy())
 
-    def _yaw(self, nodes, vels) -> np.ndarray:
+    def _yaw(self, vels) -> np.ndarray:
         if self.yaw_mode == "tangent":
             out = np.empty(self.N + 1)
             prev = self._yaw_prev
@@ -219,7 +214,10 @@ class IifdsReference:
                 prev = out[k]
             self._yaw_prev = out[0]
             return np.unwrap(out)
-        return np.full(self.N + 1, _yaw_of(self.yaw_mode, self.start_m, self.goal_m, None))
+        if self._yaw_fill is None:   # start_m is known from the first update on
+            self._yaw_fill = np.full(self.N + 1, _yaw_of(self.yaw_mode, self.start_m, self.goal_m, None))
+            self._yaw_fill.flags.writeable = False
+        return self._yaw_fill
 
 
 def planner_config_for(scn, variant: str | None = None) -> PlannerConfig:
@@ -234,5 +232,4 @@ def iifds_reference_for(scn, horizon: int, step_s: float, planner_cfg: PlannerCo
                         **options) -> IifdsReference:
     """The pool experiment's source: dynamic IIFDS replanning every cycle toward the scenario goal."""
     cfg = planner_config_for(scn) if planner_cfg is None else planner_cfg
-    options.setdefault("goal_tolerance_m", scn.mission.goal_tolerance_m)
     return IifdsReference(scn.goal_m, cfg, horizon, step_s, start_m=scn.start_m, **options)

@@ -7,7 +7,7 @@ Real-time iteration = `max_iterations=1`; full SQP iterates full Gauss-Newton st
 scaled step falls below the tolerance. The QP is in absolute variables (z, not a step), so its
 solution is the next iterate.
 
-OSQP 1.x notes (REFERENCES.md): settings are `polishing` / `warm_starting`; P is upper
+OSQP 1.x notes (../shared/REFERENCES.md): settings are `polishing` / `warm_starting`; P is upper
 triangular. OSQP prints its data errors from C whatever `verbose` says ("ERROR in
 osqp_update_data_vec: Problem data validation." when l > u, "new KKT matrix is not
 quasidefinite" when the refactorisation fails, an error for an `Ax` of the wrong length) and

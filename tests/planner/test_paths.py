@@ -1,14 +1,16 @@
-"""Whole paths: the paper's scenarios, the parameter effects of Figs. 6-9, trap and budget."""
+"""Whole paths: the paper's scenarios, the parameter effects of Figs. 6-9, trap and budget; and
+the per-cycle replanning the control loop uses (host/reference.py IifdsReference) in a loop."""
 
 import math
 
 import numpy as np
 import pytest
 
-from host.iifds import Status
+from host.iifds import Status, flow_velocity
 from host.path_metrics import clearance, summarize
-from host.path_planning import Replanner, plan_path
+from host.path_planning import plan_path
 from host.planner_config import PlannerConfig, configs_from_table
+from host.reference import IifdsReference
 from vehicle.obstacles import Linear, Obstacle, ObstacleSnapshot, snapshot, sphere
 from vehicle.scenario import load_scenario
 
@@ -130,20 +132,25 @@ def test_start_or_goal_inside_an_obstacle_is_refused():
     assert plan_path(START, GOAL, snap, PlannerConfig()).status is Status.GOAL_INSIDE
 
 
-def test_replanner_in_a_loop_reaches_the_goal_around_a_moving_sphere():
+def test_per_cycle_reference_in_a_loop_reaches_the_goal_around_a_moving_sphere():
+    # what the control loop does every cycle: replan from the obstacle snapshot just received.
+    # The pool's planner law (scenarios/pool.toml): with the default surface law even the whole
+    # path planned with the sphere's true future positions grazes into it here (-2 cm).
     obstacle = Obstacle("crossing", sphere(0.5), (5.0, 3.0, 0.0), Linear((0.0, -0.6, 0.0)))
-    planner = Replanner(GOAL, PlannerConfig(theta=0.0), step_s=0.05)
-    p, t = START.copy(), 0.0
+    cfg = PlannerConfig(theta=0.0, adaptation="constant", rho0=2.0, sigma0=2.0)
+    reference = IifdsReference(GOAL, cfg, horizon=5, step_s=0.1)
+    x, t = np.zeros(12), 0.0
     worst = np.inf
     for _ in range(1000):
         snap = snapshot((obstacle,), t)
-        ref = planner.next_reference(p, snap)
-        assert ref.status in (Status.OK, Status.AT_GOAL)
-        if ref.status is Status.AT_GOAL:
+        window = reference.update(t, x, snap)
+        _, status = flow_velocity(window.path_point_m, GOAL, snap, cfg)   # node 0's planner status
+        assert status in (Status.OK, Status.AT_GOAL)
+        if np.linalg.norm(x[0:3] - GOAL) <= cfg.goal_tolerance_m:
             break
         # a vehicle that lags: moves 80 % of the way to the reference each cycle
-        p = p + 0.8 * (ref.point_m - p)
+        x[0:3] += 0.8 * (window.path_point_m - x[0:3])
         t += 0.05
-        worst = min(worst, clearance(p[None], snapshot((obstacle,), t)).min())
-    assert np.linalg.norm(p - GOAL) <= PlannerConfig().goal_tolerance_m + 1e-9
+        worst = min(worst, clearance(x[None, 0:3], snapshot((obstacle,), t)).min())
+    assert np.linalg.norm(x[0:3] - GOAL) <= PlannerConfig().goal_tolerance_m + 1e-9
     assert worst > 0.0
