@@ -15,14 +15,15 @@ flew, the ratio table says which.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
 from auvhil.runner import run_closed_loop
+from bench.machine import machine_info
 from host.controller_config import ControllerConfig, controller_config_from_scenario
 from host.monitor import percentiles_ms
 from host.nmpc import NmpcController
@@ -34,7 +35,9 @@ def run_case(name: str, scn, controller, cfg: ControllerConfig, duration_s: floa
     ref = iifds_reference_for(scn, cfg.horizon, cfg.prediction_step_s)
     res = run_closed_loop(scn, ref, controller, cfg.thrust_limit_n, duration_s, name)
     m, tm = res.metrics, res.timing
-    solve = res.samples_s["solve_s"][1:]  # the first call warms caches; report steady state
+    # The first cycle warms caches: solve and cycle statistics are both of the steady state.
+    solve = res.samples_s["solve_s"][1:]
+    cycle = res.samples_s["compute_s"][1:]
     return {
         "name": name,
         "setup_s": setup_s,
@@ -48,8 +51,9 @@ def run_case(name: str, scn, controller, cfg: ControllerConfig, duration_s: floa
         "cross_track_max_m": m["cross_track_m"]["max"],
         "min_clearance_m": m["min_clearance_m"],
         "solve_ms": percentiles_ms(solve),
-        "cycle_ms": tm["cycle_time_ms"],
-        "deadline_misses": tm["deadline_misses"],
+        "cycle_ms": percentiles_ms(cycle),
+        "deadline_misses": int(np.count_nonzero(cycle > 1.0 / scn.run.rate_hz)),
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
         "max_abs_thrust_n": tm["max_abs_thrust_n"],
         "limit_violations": tm["limit_violations"],
         "clipped_outputs": tm["clipped_outputs"],
@@ -185,10 +189,7 @@ def main(argv=None) -> int:
         r["rms_ratio_vs_rti"] = r["reference_error_rms_m"] / max(base["reference_error_rms_m"], 1e-12)
     out = {
         "scenario": scn.name,
-        "machine": {"cpu": _cpu(), "cores": _cores(), "python": platform.python_version(),
-                    "platform": platform.platform()},
-        "config": {k: (list(v) if isinstance(v, tuple) else v)
-                   for k, v in controller_config_from_scenario(scn).__dict__.items()},
+        "machine": machine_info(),
         "results": results,
     }
     if args.json:
@@ -211,22 +212,6 @@ def _line(r: dict) -> str:
             f"ref-err rms {r['reference_error_rms_m'] * 1e3:.2f} mm, cross-track rms {r['cross_track_rms_m'] * 1e3:.2f} mm "
             f"| {r['flown_s']:.2f} s flown, goal {r['reached_goal']}, clips {r['clipped_outputs']}, "
             f"fail {r['solver_failures']}, setup {r['setup_s']:.2f} s")
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _cores() -> int:
-    import os
-
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 if __name__ == "__main__":

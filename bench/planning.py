@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 from dataclasses import replace
@@ -25,6 +23,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from bench.machine import machine_info
 from host import iifds_scalar as kernel
 from host.astar import plan_astar
 from host.iifds import flow_velocity, flow_velocity_numpy, prepare
@@ -75,8 +74,9 @@ def _compiled_step_us(points, goal, field, cfg, rounds: int = 200) -> dict:
         _kernel_loop(pts, goal, field.table, field.moving, prm)
         per.append((time.perf_counter() - t0) / pts.shape[0])
     s = np.array(per) * 1e6
-    return {"median_us": float(np.median(s)), "p99_us": float(np.percentile(s, 99)), "rounds": rounds,
-            "steps_per_round": int(pts.shape[0])}
+    # Each sample is one round's mean per step (a step alone is too short to time).
+    return {"round_mean_us_median": float(np.median(s)), "round_mean_us_p99": float(np.percentile(s, 99)),
+            "rounds": rounds, "steps_per_round": int(pts.shape[0])}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -123,11 +123,9 @@ def main(argv: list[str] | None = None) -> int:
                 "obstacles": snap.count}
     print(f"per step ({snap.count} obstacles): flow_velocity median {per_step['flow_velocity']['median_us']:.1f} us, "
           f"p99 {per_step['flow_velocity']['p99_us']:.1f} us; from a compiled loop "
-          f"{per_step['compiled_loop']['median_us']:.2f} us; numpy form median "
+          f"{per_step['compiled_loop']['round_mean_us_median']:.2f} us; numpy form median "
           f"{per_step['flow_velocity_numpy']['median_us']:.1f} us")
-    doc = {"scenario": str(scn.path), "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                                                  "python": sys.version.split()[0],
-                                                  "numpy": np.__version__},
+    doc = {"scenario": str(scn.path), "machine": machine_info(),
            "repeats": {"iifds": args.repeats, "astar": args.astar_repeats},
            "destinations": rows, "per_step": per_step}
     if args.json:

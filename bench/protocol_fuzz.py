@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import random
 import statistics
 import sys
@@ -31,6 +29,7 @@ from array import array
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
+from bench.machine import machine_info
 from protocol import spec
 from protocol.codec import CODECS, random_raw
 from protocol.framing import REJECT_REASONS, StreamDecoder, encode_frame
@@ -242,8 +241,7 @@ def main(argv: list[str] | None = None) -> int:
             return 1
 
     started = time.perf_counter()
-    result = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                          "python": platform.python_version()},
+    result = {"machine": machine_info(),
               "fuzz": fuzz(args.frames, args.repeats, args.seed),
               "peer": peer(args.peer_frames, args.repeats, args.seed)}
     result["wall_seconds"] = time.perf_counter() - started

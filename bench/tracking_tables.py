@@ -52,8 +52,7 @@ def track(scn, points, w, duration_s=40.0):
     w1, w2, w3 = w
     ctrl, cfg, _ = ours(scn, "rti", w1=w1, w2=w2, w3=w3)
     ref = PathReference(points, cfg.horizon, cfg.prediction_step_s, speed_mps=1.0,
-                        initial_speed_mps=scn.mission.initial_speed_mps,
-                        goal_tolerance_m=scn.mission.goal_tolerance_m)
+                        initial_speed_mps=scn.mission.initial_speed_mps)
     res = run_closed_loop(scn, ref, ctrl, cfg.thrust_limit_n, duration_s)
     pos = res.trace["x"][:, 0:3]
     d = distance_to_polyline(pos, points)

@@ -67,13 +67,11 @@ def _yaw_of(mode, start, goal, tangent):
 class PathReference:
     """A fixed polyline flown at speed V along its arc length (trapezoidal speed profile).
 
-    Time 0 of the profile is the time of the first `update`. `goal_tolerance_m` is accepted
-    and kept as an attribute for callers that pass it (bench/tracking_tables.py); the window
-    does not use it (the loop checks the goal).
+    Time 0 of the profile is the time of the first `update`.
     """
 
     def __init__(self, points_m, horizon: int, step_s: float, speed_mps: float = 1.0, accel_mps2: float = 0.5,
-                 initial_speed_mps: float = 0.0, goal_tolerance_m: float = 0.1, yaw_mode="goal") -> None:
+                 initial_speed_mps: float = 0.0, yaw_mode="goal") -> None:
         pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
         keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-12])
         self.points_m = pts = pts[keep]
@@ -85,7 +83,6 @@ class PathReference:
         self.tangents = np.diff(pts, axis=0) / seg[:, None]
         self.N, self.step_s = horizon, step_s
         self.speed, self.accel = speed_mps, accel_mps2
-        self.goal_tolerance_m = goal_tolerance_m
         self.yaw_mode = yaw_mode
         self._yaw_const = _yaw_of(yaw_mode, pts[0], pts[-1], None) if yaw_mode != "tangent" else None
         self.t0_s: float | None = None
@@ -94,10 +91,10 @@ class PathReference:
         ts, ss, vs = [0.0], [0.0], [min(initial_speed_mps, speed_mps)]
         s, L = 0.0, self.length_m
         v0 = min(initial_speed_mps, speed_mps)
-        while s < L and len(ts) < 2_000_000:
-            v = min(speed_mps, math.sqrt(v0 * v0 + 2 * accel_mps2 * s), math.sqrt(2 * accel_mps2 * max(L - s, 0.0)))
-            v = max(v, 0.05 * min(speed_mps, 1.0)) if L - s > 1e-6 else 0.0  # never stall short of the end
-            s = min(L, s + v * dt)
+        while s < L:
+            v = min(speed_mps, math.sqrt(v0 * v0 + 2 * accel_mps2 * s), math.sqrt(2 * accel_mps2 * (L - s)))
+            v = max(v, 0.05 * min(speed_mps, 1.0))  # never stall short of the end
+            s = L if L - s <= max(v * dt, 1e-6) else s + v * dt
             ts.append(ts[-1] + dt)
             ss.append(s)
             vs.append(v if s < L else 0.0)

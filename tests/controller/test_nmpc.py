@@ -312,7 +312,7 @@ def test_infeasible_qp_is_a_counted_fallback(params):
     """A state bound the vehicle already violates makes the QP infeasible: fallback, no raise."""
     lo = [-1e6] * 12
     lo[2] = 0.6                                      # depth >= 0.6 m, vehicle at 0 m and rising
-    ctrl = NmpcController(params, ControllerConfig(state_min=tuple(lo)), PERIOD)
+    ctrl = NmpcController(params, ControllerConfig(**UNTIMED, state_min=tuple(lo)), PERIOD)
     x = np.zeros(12)
     x[8] = -0.5
     out = ctrl.compute(x, hold_window([0, 0, 0], 0.0, 5, ctrl.prediction_step_s))
@@ -326,17 +326,20 @@ def test_window_of_the_wrong_step_is_rejected(params, problem):
     assert out.status == "fallback_neutral" and "step" in out.reason
 
 
-def test_warm_start_of_the_controller_is_fast(params, problem):
-    t0 = time.perf_counter()
+def test_the_controller_uses_the_cached_generated_code(params, problem):
+    # How long a warm start takes is measured in bench/nmpc.py (setup_s); here: that it is one.
     ctrl = NmpcController(params, ControllerConfig(), PERIOD)
-    assert time.perf_counter() - t0 < 3.0
     assert ctrl.problem.compiled.path is not None, "generated code not in use"
+    assert ctrl.problem.compiled.path == problem.compiled.path  # the same cached library, not a rebuild
 
 
 def test_references_shape_and_taper(params):
     path = PathReference([[0, 0, 0], [2, 0, 0], [2, 2, 0]], 5, 0.1, speed_mps=1.0)
     w = path.update(0.0, np.zeros(12))
     assert isinstance(w, ReferenceWindow) and w.positions_m.shape == (6, 3) and w.yaw_rad.shape == (6,)
+    # 4 m at 1 m/s with 0.5 m/s^2 ramps: 2 s (1 m) up, 2 m cruise, 2 s (1 m) down -> 6 s; the
+    # 0.05 m/s floor that gets the profile off s = 0 saves ~0.1 s
+    assert path.duration_s == pytest.approx(6.0, abs=0.15)
     end = path.update(path.duration_s + 1.0, np.zeros(12))
     np.testing.assert_allclose(end.positions_m, np.tile([2, 2, 0], (6, 1)))
     assert np.all(end.velocities_mps == 0.0)
