@@ -32,14 +32,11 @@ def load_checked(scenario_name) -> Scenario:
 
     scn = load_scenario(scenario_name)
     for variant in (None, *scn.planner_variants):
-        configs_from_table(scn.planner_table(variant), f"{scn.path} [planner{_variant(variant)}]")
+        configs_from_table(scn.planner_table(variant), scn.where("planner", variant))
     for variant in (None, *scn.controller_variants):
-        controller_config(scn.controller_table(variant), f"{scn.path} [controller{_variant(variant)}]")
+        controller_config(scn.controller_table(variant), scn.where("controller", variant))
     return scn
 
-
-def _variant(name: str | None) -> str:
-    return f".variants.{name}" if name else ""
 
 
 def check_duration(duration_s: float, period_s: float) -> None:
@@ -129,7 +126,8 @@ def simulate(scenario_name: str, mode: str | None = None, duration_s: float | No
     scenario's [controller] table."""
     from host.controller_config import controller_config_from_scenario
     from host.nmpc import NmpcController
-    from host.reference import iifds_reference_for, planner_config_for
+    from host.planner_config import planner_config_for
+    from host.reference import iifds_reference_for
 
     scenario = load_checked(scenario_name)
     overrides = {"mode": mode, **controller_overrides} if mode else dict(controller_overrides)

@@ -128,6 +128,5 @@ def controller_config(table, where: str = "[controller]") -> ControllerConfig:
 
 
 def controller_config_from_scenario(scn, variant: str | None = None, **overrides) -> ControllerConfig:
-    where = f"{scn.path} [controller{'.variants.' + variant if variant else ''}]"
-    cfg = controller_config(scn.controller_table(variant), where)
+    cfg = controller_config(scn.controller_table(variant), scn.where("controller", variant))
     return cfg.replace(**overrides) if overrides else cfg

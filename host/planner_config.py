@@ -82,3 +82,8 @@ def configs_from_table(table: Mapping[str, Any] | None, where: str) -> tuple[Pla
     astar = table.pop("astar", None)
     return (from_mapping(PlannerConfig, table, where),
             from_mapping(AStarConfig, astar, f"{where[:-1]}.astar]" if where.endswith("]") else f"{where} astar"))
+
+
+def planner_config_for(scn, variant: str | None = None) -> PlannerConfig:
+    """A scenario's [planner] table (with a variant merged over it) as a PlannerConfig."""
+    return configs_from_table(scn.planner_table(variant), scn.where("planner", variant))[0]

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from host import iifds_scalar as kernel
-from host.planner_config import PlannerConfig
+from host.planner_config import PlannerConfig, planner_config_for
 from vehicle.obstacles import ObstacleSnapshot
 
 
@@ -215,14 +215,6 @@ class IifdsReference:
             self._yaw_fill = np.full(self.N + 1, _yaw_of(self.yaw_mode, self.start_m, self.goal_m, None))
             self._yaw_fill.flags.writeable = False
         return self._yaw_fill
-
-
-def planner_config_for(scn, variant: str | None = None) -> PlannerConfig:
-    """The scenario's [planner] table as a PlannerConfig (host.planner_config's own reader)."""
-    from host.planner_config import configs_from_table
-
-    where = f"{scn.path} [planner{'.variants.' + variant if variant else ''}]"
-    return configs_from_table(scn.planner_table(variant), where)[0]
 
 
 def iifds_reference_for(scn, horizon: int, step_s: float, planner_cfg: PlannerConfig | None = None,

@@ -147,6 +147,10 @@ class Scenario:
     def planner_variants(self) -> tuple[str, ...]:
         return tuple(self.planner.get("variants", {}))
 
+    def where(self, section: str, variant: str | None = None) -> str:
+        """How errors name a section: `pool.toml [planner.variants.path3]`."""
+        return f"{self.path} [{section}{'.variants.' + variant if variant else ''}]"
+
     def planner_table(self, variant: str | None = None) -> dict[str, Any]:
         return _merge_variant(self.planner, variant, self.path, "planner")
 

@@ -21,7 +21,8 @@ from host.controller_config import ControllerConfig, controller_config, controll
 from host.nmpc import STATUSES, NmpcController
 from host.sqp import QP_DATA_LIMIT, GaussNewtonSqp, qp_data_problem
 from host.nmpc_problem import HorizonProblem, hover_thrust
-from host.reference import IifdsReference, PathReference, ReferenceWindow, hold_window, planner_config_for
+from host.planner_config import planner_config_for
+from host.reference import IifdsReference, PathReference, ReferenceWindow, hold_window
 from vehicle.config import ConfigError
 from vehicle.obstacles import ObstacleSnapshot
 from vehicle.params import load_vehicle
