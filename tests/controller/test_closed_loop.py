@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from auvhil.runner import simulate
 
@@ -18,3 +19,16 @@ def test_pool_closed_loop_reaches_the_goal_without_collision():
     assert tm["limit_violations"] == 0 and tm["max_abs_thrust_n"] <= 40.0 + 1e-9
     assert tm["solver_failures"] == 0, tm["statuses"]
     assert np.all(np.isfinite(res.trace["x"]))
+
+
+@pytest.mark.parametrize("scenario", ["pool-mismatch", "pool-current"])
+def test_the_pool_run_survives_what_the_model_does_not_know(scenario):
+    """A heavier, draggier plant, or a current the controller's model lacks: still to the goal,
+    never into an obstacle, within the 15 mm target, and measurably off the nominal run (so the
+    plant really differed)."""
+    nominal = simulate("pool", mode="rti", time_budget_s=5.0).metrics
+    res = simulate(scenario, mode="rti", time_budget_s=5.0)
+    m = res.metrics
+    assert res.succeeded, (m["reached_goal"], m["collision_cycles"])
+    assert m["reference_error_m"]["rms"] <= 0.015
+    assert abs(m["reference_error_m"]["rms"] - nominal["reference_error_m"]["rms"]) > 2e-4

@@ -7,7 +7,7 @@ from vehicle.scenario import SCENARIO_DIR, load_scenario
 POOL = (SCENARIO_DIR / "pool.toml").read_text()
 
 
-@pytest.mark.parametrize("name", ["paper-static", "paper-dynamic", "pool"])
+@pytest.mark.parametrize("name", sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
 def test_shipped_scenarios_load(name):
     scn = load_scenario(name)
     assert scn.obstacles and scn.goals_m
