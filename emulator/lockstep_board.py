@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 
 from emulator.plant import Plant, PlantState
-from vehicle import obstacles as ob
 from vehicle.scenario import Scenario
 from vehicle.telemetry import BoardState
 
@@ -27,7 +26,7 @@ class LockstepBoard:
         self.saturated_outputs = 0
 
     def read(self) -> BoardState:
-        return BoardState(self.state.t_s, self.state.x.copy(), ob.snapshot(self.scenario.obstacles, self.state.t_s))
+        return BoardState(self.state.t_s, self.state.x.copy(), self.scenario.obstacle_snapshot(self.state.t_s))
 
     def write(self, thrust_n: np.ndarray) -> None:
         lo, hi = self.plant.thrust_range_n

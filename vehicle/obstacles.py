@@ -15,6 +15,7 @@ plant and a test can ask where an obstacle is at any t and get the same answer.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -141,19 +142,23 @@ class Bouncing:
     box_max_m: tuple[float, float, float]
     margin_m: float = 0.0
 
-    def _lo_hi(self) -> tuple[np.ndarray, np.ndarray]:
-        lo = np.asarray(self.box_min_m, dtype=float) + self.margin_m
-        hi = np.asarray(self.box_max_m, dtype=float) - self.margin_m
-        if np.any(hi <= lo):
+    def __post_init__(self) -> None:
+        if np.any(self._span <= 0):
             raise ValueError(
                 f"bouncing obstacle does not fit its box: {self.box_min_m}..{self.box_max_m} "
                 f"with margin {self.margin_m}"
             )
-        return lo, hi
+
+    @cached_property
+    def _lo(self) -> np.ndarray:
+        return np.asarray(self.box_min_m, dtype=float) + self.margin_m
+
+    @cached_property
+    def _span(self) -> np.ndarray:
+        return np.asarray(self.box_max_m, dtype=float) - self.margin_m - self._lo
 
     def _unfolded(self, t_s: float, start_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        lo, hi = self._lo_hi()
-        span = hi - lo
+        span, lo = self._span, self._lo
         s = np.mod(np.asarray(start_m, dtype=float) - lo + t_s * np.asarray(self.velocity_mps), 2 * span)
         return s, span, lo
 
@@ -207,14 +212,30 @@ class ObstacleSnapshot:
         return cls(centers, np.asarray(velocities, float), np.repeat(radii[:, None], 3, 1), np.ones_like(centers))
 
 
+class ObstacleTimeline:
+    """t -> ObstacleSnapshot for a fixed set of obstacles. Shapes and the static obstacles'
+    rows are built once; each call evaluates only the moving obstacles' motion laws (the
+    emulator asks for one snapshot per control period)."""
+
+    def __init__(self, obstacles: tuple[Obstacle, ...] | list[Obstacle]):
+        self.obstacles = tuple(obstacles)
+        self._axes = np.array([o.shape.axes_m for o in self.obstacles], dtype=float).reshape(-1, 3)
+        self._exponents = np.array([o.shape.exponents for o in self.obstacles], dtype=float).reshape(-1, 3)
+        self._centers0 = np.array([o.start_m for o in self.obstacles], dtype=float).reshape(-1, 3)
+        self._moving = [(k, o) for k, o in enumerate(self.obstacles) if o.is_moving]
+
+    def __call__(self, t_s: float) -> ObstacleSnapshot:
+        centers = self._centers0.copy()
+        velocities = np.zeros_like(centers)
+        for k, o in self._moving:
+            centers[k] = o.motion.position(t_s, self._centers0[k])
+            velocities[k] = o.motion.velocity(t_s, self._centers0[k])
+        # Copies, not shared arrays: a snapshot is its own (a consumer may keep or change it).
+        return ObstacleSnapshot(centers, velocities, self._axes.copy(), self._exponents.copy())
+
+
 def snapshot(obstacles: tuple[Obstacle, ...] | list[Obstacle], t_s: float) -> ObstacleSnapshot:
-    if not obstacles:
-        return ObstacleSnapshot.empty()
-    centers = np.array([o.motion.position(t_s, np.asarray(o.start_m)) for o in obstacles])
-    velocities = np.array([o.motion.velocity(t_s, np.asarray(o.start_m)) for o in obstacles])
-    axes = np.array([o.shape.axes_m for o in obstacles], dtype=float)
-    exponents = np.array([o.shape.exponents for o in obstacles], dtype=float)
-    return ObstacleSnapshot(centers, velocities, axes, exponents)
+    return ObstacleTimeline(obstacles)(t_s)
 
 
 # --- eq. (13), eq. (23) and distance, vectorised over obstacles ---------------------------

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -161,8 +162,12 @@ class Scenario:
     def controller_table(self, variant: str | None = None) -> dict[str, Any]:
         return _merge_variant(self.controller, variant, self.path, "controller")
 
+    @cached_property
+    def obstacle_timeline(self) -> ob.ObstacleTimeline:
+        return ob.ObstacleTimeline(self.obstacles)
+
     def obstacle_snapshot(self, t_s: float) -> ob.ObstacleSnapshot:
-        return ob.snapshot(self.obstacles, t_s)
+        return self.obstacle_timeline(t_s)
 
     def initial_state(self) -> np.ndarray:
         """x0 = [eta; nu] at the start: level, heading as configured, surge at initial speed."""
