@@ -345,6 +345,7 @@ def _plant_constants() -> list[str]:
         f"#define PL_PLANT_BAUD {plant_link.PLANT_BAUD}u",
         f"#define PL_TICK_REPORT_COUNTERS 0x{plant_link.TICK_REPORT_COUNTERS:02X}u",
         f"#define PL_TICK_START_REALTIME 0x{plant_link.TICK_START_REALTIME:02X}u",
+        f"#define PL_TICK_AWAIT_HOST 0x{plant_link.TICK_AWAIT_HOST:02X}u",
         f"#define PL_N_COUNTERS {len(plant_link.COUNTER_NAMES)}u",
         "",
     ]

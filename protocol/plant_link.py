@@ -15,7 +15,8 @@ link up to a byte horizon), IMU, POSE, OBSTACLE_FIX (sensor samples, stamped in 
 first TICK picks the mode: lockstep, or realtime with TICK_START_REALTIME; nothing may be sent before the
 board's PLANT_HELLO (its UART is not listening before).
 board -> emulator: PLANT_HELLO (once at boot), OUTPUT (the eight pulses after every tick),
-RX_FRAME (lockstep: a host frame has arrived, and where it ends), COUNTERS (on request).
+RX_FRAME (a host frame has arrived, and where it ends), COUNTERS (on request: after a lockstep
+TICK that asks, or after every realtime cycle).
 
 Scaled fields use the host protocol's rule (raw = round half away from zero of value / scale, in
 double); 1e-6 resolution keeps a sample as fine as the float32 the Cortex-M4 firmware holds.
@@ -34,8 +35,10 @@ from protocol.crc import crc16
 from protocol.framing import HEADER_SIZE, OVERHEAD, Received, StreamDecoder
 from protocol.sequence import SeqCounter
 
-PLANT_LINK_VERSION = 1
-"""Version byte of every plant-link frame; changes with any change of this table."""
+PLANT_LINK_VERSION = 2
+"""Version byte of every plant-link frame; changes with any change of this table or of what its
+messages mean (2: in realtime the board also sends RX_FRAME, OUTPUT after every tick that read
+host bytes, and COUNTERS after every cycle when the first TICK asks)."""
 
 PLANT = "plant"
 BOARD = spec.BOARD
@@ -47,10 +50,16 @@ PLANT_BAUD = 921600
 _U = 1e-6  # m, rad, m/s, rad/s: as fine as float32 holds a pool-scale value
 
 TICK_REPORT_COUNTERS = 0x01
-"""TICK.flags bit: send COUNTERS after this tick's OUTPUT."""
+"""TICK.flags bit: send COUNTERS after this tick's OUTPUT (on the TICK that starts realtime: after
+the OUTPUT of every cycle from then on)."""
 TICK_START_REALTIME = 0x02
 """TICK.flags bit of the first TICK only: run in realtime on the board's own clock (the TICK's
 time is not used and no tick runs); later TICKs are refused."""
+TICK_AWAIT_HOST = 0x04
+"""TICK.flags bit, with TICK_START_REALTIME: start at the host's first byte instead of now, so the
+firmware boots (and speaks on its host link) when a host is there, as the stub's simulated time
+starts with the host's first bytes: a board announcing HELLO into a link nobody has opened yet
+loses those frames to the host's open (pyserial discards what waits)."""
 
 
 def _f(name: str, wire: str, unit: str, doc: str, scale: float | None = None) -> spec.Field:
@@ -79,11 +88,13 @@ MESSAGES: tuple[spec.Message, ...] = (
         0x41, "TICK", (PLANT,),
         "Lockstep: set the board clock to board_time_us and run one firmware tick, with the host "
         "link readable up to rx_horizon (a running count of host-link bytes since boot, mod 2^32). "
-        "The first TICK puts the board in lockstep; it is answered by OUTPUT.",
+        "The first TICK puts the board in lockstep (answered by OUTPUT), or in realtime with flags "
+        "bit 1 (no answer; with bit 0 as well, COUNTERS follows every cycle's OUTPUT).",
         (
             _f("board_time_us", "u32", "us", "Board time of this tick (the emulator's simulated time)"),
             _f("rx_horizon", "u32", "B", "Host-link bytes the tick may consume, counted since boot"),
-            _f("flags", "u8", "", "Bit 0: send COUNTERS after OUTPUT; bit 1 (first TICK only): start realtime"),
+            _f("flags", "u8", "", "Bit 0: send COUNTERS after OUTPUT (realtime: after every cycle's); "
+               "bit 1 (first TICK only): start realtime; bit 2 (with bit 1): at the host's first byte"),
         ),
         {},
     ),
@@ -120,8 +131,9 @@ MESSAGES: tuple[spec.Message, ...] = (
     ),
     spec.Message(
         0x48, "OUTPUT", (BOARD,),
-        "The eight pulse widths after a tick (after every TICK in lockstep; after every cycle "
-        "and every change in realtime), with the board's mode.",
+        "The eight pulse widths after a tick, with the board's mode (after every TICK in lockstep; "
+        "in realtime after every tick that ran a cycle, read host bytes, or changed the pulses or "
+        "the mode).",
         (
             _f("board_time_us", "u32", "us", "Board time of the tick"),
             _f("rx_consumed", "u32", "B", "Host-link bytes the firmware has read since boot"),
@@ -133,10 +145,11 @@ MESSAGES: tuple[spec.Message, ...] = (
     ),
     spec.Message(
         0x4B, "RX_FRAME", (BOARD,),
-        "Lockstep: a complete host frame is waiting in the board's receive buffer, unread by the "
-        "firmware. rx_end is the running byte count at its end: a TICK with rx_horizon >= rx_end "
-        "lets the firmware read it. msg_id 0 (no message has it): the buffer is full at rx_end; "
-        "the host's later bytes wait until a TICK reads up to there.",
+        "A complete host frame is waiting in the board's receive buffer, unread by the firmware. "
+        "rx_end is the running byte count at its end: in lockstep a TICK with rx_horizon >= "
+        "rx_end lets the firmware read it; in realtime the next tick reads it (an OUTPUT whose "
+        "rx_consumed reaches rx_end says when). Lockstep, msg_id 0 (no message has it): the "
+        "buffer is full at rx_end; the host's later bytes wait until a TICK reads up to there.",
         (
             _f("rx_end", "u32", "B", "Host-link byte count at the end of the frame"),
             _f("msg_id", "u8", "", "Its message id; 0: the buffer is full"),

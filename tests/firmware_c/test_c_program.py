@@ -17,6 +17,7 @@ from emulator.board_process import BoardLink, posix_board
 from cfirmware import ROOT, build
 
 from protocol import handshake, plant_link, spec
+from protocol.clock import diff_u32
 from protocol.codec import CODECS_BY_NAME, make
 from protocol.framing import StreamDecoder
 from protocol.port import SerialPort
@@ -170,3 +171,62 @@ def fly_realtime(link: BoardLink) -> None:
 def test_the_program_runs_in_realtime_on_its_own_clock():
     with board_program() as (_, link):
         fly_realtime(link)
+
+
+def test_a_board_started_to_await_its_host_says_nothing_until_the_host_speaks():
+    """TICK_AWAIT_HOST: realtime from the host's first byte. Before it the board is silent on both
+    links (a HELLO announced into a link nobody has opened would be discarded by the host's open);
+    the first tick boots the firmware with the host's HELLO waiting, and its first frames are that
+    cycle's STATE and the HELLO reply."""
+    with board_program() as (_, link):
+        link.take("PLANT_HELLO")
+        link.plant_send("TICK", board_time_us=0, rx_horizon=0, flags=plant_link.TICK_START_REALTIME
+                        | plant_link.TICK_AWAIT_HOST | plant_link.TICK_REPORT_COUNTERS)
+        deadline = time.monotonic() + 0.3
+        while time.monotonic() < deadline:
+            link.poll(0.05)
+        assert not link.plant_in and not link.host_rx
+        (hello,) = SerialPort(spec.HOST).encode(handshake.hello(spec.Role.HOST, (0, 1, 0)))
+        link.host_write(hello)
+        first = link.take("OUTPUT", timeout_s=5)
+        assert first.rx_consumed == len(hello) and first.handshake == 1
+        link.take("COUNTERS")
+        deadline = time.monotonic() + 0.1
+        while time.monotonic() < deadline:
+            link.poll(0.05)
+        link.drain_host()
+    names = [m.NAME for m in (r.message for r in StreamDecoder().feed(bytes(link.host_rx)))]
+    assert names[:2] == ["STATE", "HELLO"]   # the first cycle's: nothing announced before the host spoke
+
+
+def test_in_realtime_the_board_reports_every_cycle_with_its_counters_and_dates_the_host_frames_it_reads():
+    """What the emulator's realtime driver reads (docs/FIRMWARE.md, "Realtime with an external
+    board"): started with TICK_REPORT_COUNTERS, COUNTERS follows the OUTPUT of every cycle and
+    only a cycle's; every complete host frame is announced (RX_FRAME with its end), and the tick
+    that reads it sends OUTPUT with rx_consumed at that end, between two cycles."""
+    with board_program() as (_, link):
+        link.take("PLANT_HELLO")
+        link.plant_send("TICK", board_time_us=0, rx_horizon=0,
+                        flags=plant_link.TICK_START_REALTIME | plant_link.TICK_REPORT_COUNTERS)
+        link.take("OUTPUT", timeout_s=5)
+        link.take("COUNTERS")
+        time.sleep(0.105)   # off the boundary: the HELLO is read by a tick of its own
+        (hello,) = SerialPort(spec.HOST).encode(handshake.hello(spec.Role.HOST, (0, 1, 0)))
+        link.host_write(hello)
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline:
+            link.poll(0.05)
+        reports = list(link.plant_in)
+    names = [m.NAME for m in reports]
+    cycles = [reports[k] for k, name in enumerate(names) if name == "OUTPUT" and names[k + 1:k + 2] == ["COUNTERS"]]
+    assert all(names[k - 1] == "OUTPUT" for k, name in enumerate(names) if name == "COUNTERS")
+    steps = [(b.board_time_us - a.board_time_us) & U32 for a, b in zip(cycles, cycles[1:])]
+    span = (cycles[-1].board_time_us - cycles[0].board_time_us) & U32
+    assert len(cycles) >= 40 and 9_000 <= sorted(steps)[len(steps) // 2] <= 11_000, steps
+    assert abs(span / (len(cycles) - 1) - 10_000) < 500, steps   # wall-clock time: wide margins
+    (notice,) = [m for m in reports if m.NAME == "RX_FRAME"]
+    assert (notice.msg_id, notice.rx_end) == (spec.BY_NAME["HELLO"].id, len(hello))
+    read = next(m for m in reports if m.NAME == "OUTPUT" and m.rx_consumed == notice.rx_end)
+    assert read not in cycles and read.handshake == 1   # its own tick, which answered the HELLO
+    after = [c.handshake for c in cycles if 0 < diff_u32(c.board_time_us, read.board_time_us) < 100_000]
+    assert after and set(after) == {1}   # (until HEARTBEAT_TIMEOUT_MS without a heartbeat ends the session)

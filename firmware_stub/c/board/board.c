@@ -63,9 +63,9 @@ static void on_lookahead_frame(void *ctx, const fw_received_t *r)
     plant_send(b, PL_ID_RX_FRAME, payload);
 }
 
-/* Moves host bytes from the platform into the ring; in lockstep, tells the plant of every host
- * frame completed, with the byte count at its end, and of a full ring (msg_id 0 at the count
- * held: a TICK up to there makes room). True if bytes arrived. */
+/* Moves host bytes from the platform into the ring; tells the plant of every host frame
+ * completed, with the byte count at its end, and in lockstep of a full ring (msg_id 0 at the
+ * count held: a TICK up to there makes room). True if bytes arrived. */
 static bool pump_host(board_t *b)
 {
     bool got = false;
@@ -89,10 +89,9 @@ static bool pump_host(board_t *b)
         if (n == 0)
             break;
         got = true;
-        for (size_t k = 0; k < n; k++) {
+        for (size_t k = 0; k < n; k++) { /* byte by byte, so a frame's end is exact */
             b->host_rx_total++;
-            if (b->mode == BOARD_LOCKSTEP) /* byte by byte, so a frame's end is exact */
-                serial_decoder_feed(&b->lookahead, b->host_ring + at + k, 1, on_lookahead_frame, b);
+            serial_decoder_feed(&b->lookahead, b->host_ring + at + k, 1, on_lookahead_frame, b);
         }
     }
     return got;
@@ -202,7 +201,12 @@ static void run_tick(board_t *b, uint32_t now_us)
     b->now_us = now_us; /* the tick's time, which OUTPUT reports */
     uint32_t start = plat_cycles();
     fw_tick(&b->fw, now_us);
-    b->tick_cycles_last = plat_cycles() - start;
+    int32_t cost = diff_u32(plat_cycles(), start);
+    /* A cost below zero is a cycle count that ran back (under QEMU SysTick periods a descheduled
+     * vCPU missed are raised as one interrupt): not a measurement, so not kept. */
+    if (cost < 0)
+        return;
+    b->tick_cycles_last = (uint32_t)cost;
     if (b->tick_cycles_last > b->tick_cycles_max)
         b->tick_cycles_max = b->tick_cycles_last;
 }
@@ -212,14 +216,18 @@ static void on_plant_message(void *ctx, const fw_received_t *r)
     board_t *b = ctx;
     switch (r->id) {
     case PL_ID_TICK: {
-        if (b->mode == BOARD_REALTIME) {
+        if (b->mode == BOARD_REALTIME || b->await_host) {
             b->plant_rejects++; /* realtime was chosen: time is the board's own */
             return;
         }
         pl_tick_t m;
         pl_tick_decode(r->payload, &m);
         if (b->mode == BOARD_STARTING && (m.flags & PL_TICK_START_REALTIME)) {
-            b->mode = BOARD_REALTIME; /* the board's own clock from now on; this TICK's time unused */
+            /* the board's own clock from now on, or from the host's first byte; this TICK's time unused */
+            b->await_host = (m.flags & PL_TICK_AWAIT_HOST) != 0;
+            if (!b->await_host)
+                b->mode = BOARD_REALTIME;
+            b->cycle_counters = (m.flags & PL_TICK_REPORT_COUNTERS) != 0;
             return;
         }
         if (b->mode == BOARD_LOCKSTEP && diff_u32(m.board_time_us, b->now_us) < 0) {
@@ -308,12 +316,16 @@ void board_init(board_t *b, bool wait_for_plant)
 void board_step(board_t *b)
 {
     bool input = pump_plant(b);
-    if (b->mode != BOARD_STARTING) /* before the mode is known, host bytes wait in the platform */
+    if (b->mode == BOARD_STARTING && b->await_host && pump_host(b)) {
+        b->mode = BOARD_REALTIME; /* the host's first bytes start the clock; the first tick reads them */
+        input = true;
+    } else if (b->mode != BOARD_STARTING) { /* before the mode is known, host bytes wait in the platform */
         input = pump_host(b) || input;
+    }
     uint32_t now = plat_micros();
     if (b->mode == BOARD_STARTING) {
         int32_t waited = diff_u32(now, b->boot_us);
-        if (b->wait_for_plant || waited < (int32_t)BOARD_REALTIME_GRACE_US) {
+        if (b->wait_for_plant || b->await_host || waited < (int32_t)BOARD_REALTIME_GRACE_US) {
             plat_wait(b->wait_for_plant ? 100000u : BOARD_REALTIME_GRACE_US - (uint32_t)waited);
             return;
         }
@@ -323,13 +335,18 @@ void board_step(board_t *b)
         plat_wait(100000u); /* everything happens on a TICK */
         return;
     }
-    /* realtime: at every cycle boundary and whenever input arrives (BOARD-CLK-2) */
-    uint32_t boundary = b->fw.next_cycle_us;
+    /* realtime: at every cycle boundary and whenever input arrives (BOARD-CLK-2); OUTPUT after a
+     * tick that ran a cycle, read host bytes (its rx_consumed dates the frames read) or changed
+     * the pins, and the counters after a cycle's when the plant asked */
+    uint32_t boundary = b->fw.next_cycle_us, consumed = b->host_rx_consumed;
     if (input || !b->fw.booted || diff_u32(now, boundary) >= 0) {
         run_tick(b, now);
-        if (b->fw.next_cycle_us != boundary || b->fw.mode != b->last_output_mode ||
+        bool cycled = b->fw.next_cycle_us != boundary;
+        if (cycled || b->host_rx_consumed != consumed || b->fw.mode != b->last_output_mode ||
             memcmp(b->fw.pwm_us, b->last_output_pwm, sizeof b->last_output_pwm) != 0)
             send_output(b);
+        if (cycled && b->cycle_counters)
+            send_counters(b);
     }
     int32_t until = diff_u32(b->fw.next_cycle_us, plat_micros());
     plat_wait(until <= 0 ? 0u : (uint32_t)until);

@@ -53,7 +53,9 @@ typedef struct {
     uint8_t host_ring[BOARD_HOST_RING];
     uint32_t host_rx_total, host_rx_consumed, rx_horizon;
     bool full_notified; /* lockstep: the plant knows the ring is full */
-    serial_decoder_t lookahead; /* lockstep: finds complete host frames for RX_FRAME */
+    bool cycle_counters; /* realtime: COUNTERS after every cycle's OUTPUT (the first TICK asked) */
+    bool await_host;     /* realtime chosen, to start at the host's first byte (TICK_AWAIT_HOST) */
+    serial_decoder_t lookahead; /* finds complete host frames for RX_FRAME */
     uint8_t lookahead_storage[AP_MAX_FRAME_SIZE + SERIAL_CHUNK];
     /* plant link */
     serial_decoder_t plant;

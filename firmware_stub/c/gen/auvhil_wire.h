@@ -368,12 +368,13 @@ int ap_can_base_index(uint8_t msg_id, uint8_t sender);
 
 /* ---- plant link: protocol/plant_link.py, docs/FIRMWARE.md ---- */
 
-#define PL_PLANT_LINK_VERSION 1u
-#define PL_PLANT_HASH 0xBB5D38DBu
+#define PL_PLANT_LINK_VERSION 2u
+#define PL_PLANT_HASH 0x4B29ADC1u
 #define PL_MAX_FRAME_SIZE 140u
 #define PL_PLANT_BAUD 921600u
 #define PL_TICK_REPORT_COUNTERS 0x01u
 #define PL_TICK_START_REALTIME 0x02u
+#define PL_TICK_AWAIT_HOST 0x04u
 #define PL_N_COUNTERS 30u
 
 #define PL_ID_TICK 0x41u
@@ -395,7 +396,7 @@ int ap_can_base_index(uint8_t msg_id, uint8_t sender);
 #define PL_N_MESSAGES 8u
 #define PL_MAX_PAYLOAD 132u
 
-/* 0x41 TICK: Lockstep: set the board clock to board_time_us and run one firmware tick, with the host link readable up to rx_horizon (a running count of host-link bytes since boot, mod 2^32). The first TICK puts the board in lockstep; it is answered by OUTPUT. */
+/* 0x41 TICK: Lockstep: set the board clock to board_time_us and run one firmware tick, with the host link readable up to rx_horizon (a running count of host-link bytes since boot, mod 2^32). The first TICK puts the board in lockstep (answered by OUTPUT), or in realtime with flags bit 1 (no answer; with bit 0 as well, COUNTERS follows every cycle's OUTPUT). */
 typedef struct {
     uint32_t board_time_us; /* us */
     uint32_t rx_horizon; /* B */
@@ -493,7 +494,7 @@ void pl_obstacle_fix_decode(const uint8_t *payload, pl_obstacle_fix_t *m);
 #define PL_SCALE_OBSTACLE_FIX_VZ 1e-06
 #define PL_INV_SCALE_OBSTACLE_FIX_VZ 1000000.0
 
-/* 0x48 OUTPUT: The eight pulse widths after a tick (after every TICK in lockstep; after every cycle and every change in realtime), with the board's mode. */
+/* 0x48 OUTPUT: The eight pulse widths after a tick, with the board's mode (after every TICK in lockstep; in realtime after every tick that ran a cycle, read host bytes, or changed the pulses or the mode). */
 typedef struct {
     uint32_t board_time_us; /* us */
     uint32_t rx_consumed; /* B */
@@ -512,7 +513,7 @@ typedef struct {
 void pl_output_encode(const pl_output_t *m, uint8_t *payload);
 void pl_output_decode(const uint8_t *payload, pl_output_t *m);
 
-/* 0x4B RX_FRAME: Lockstep: a complete host frame is waiting in the board's receive buffer, unread by the firmware. rx_end is the running byte count at its end: a TICK with rx_horizon >= rx_end lets the firmware read it. msg_id 0 (no message has it): the buffer is full at rx_end; the host's later bytes wait until a TICK reads up to there. */
+/* 0x4B RX_FRAME: A complete host frame is waiting in the board's receive buffer, unread by the firmware. rx_end is the running byte count at its end: in lockstep a TICK with rx_horizon >= rx_end lets the firmware read it; in realtime the next tick reads it (an OUTPUT whose rx_consumed reaches rx_end says when). Lockstep, msg_id 0 (no message has it): the buffer is full at rx_end; the host's later bytes wait until a TICK reads up to there. */
 typedef struct {
     uint32_t rx_end; /* B */
     uint8_t msg_id;

@@ -62,6 +62,8 @@
 #define SYST_CSR REG(0xE000E010u)
 #define SYST_RVR REG(0xE000E014u)
 #define SYST_CVR REG(0xE000E018u)
+#define SCB_ICSR REG(0xE000ED04u)
+#define ICSR_PENDSTSET (1u << 26)
 #define NVIC_ISER1 REG(0xE000E104u)
 #define NVIC_ICER1 REG(0xE000E184u)
 
@@ -169,11 +171,16 @@ static void systick_start(void)
 
 static void systick_read(uint32_t *ms, uint32_t *elapsed)
 {
-    uint32_t value;
+    uint32_t value, pending;
     do {
         *ms = systick_ms;
         value = SYST_CVR;
+        pending = SCB_ICSR & ICSR_PENDSTSET;
     } while (*ms != systick_ms);
+    /* The counter reloaded and its interrupt is not taken yet (masked, or QEMU raising it late):
+     * the count read is from the new period. */
+    if (pending && value > systick_reload / 2u)
+        (*ms)++;
     *elapsed = systick_reload - value;
 }
 
