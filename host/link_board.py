@@ -176,6 +176,7 @@ class LinkBoard:
 
     def _read(self, wait_s: float) -> None:
         """One read that may wait, then whatever has already arrived, each piece stamped."""
+        self.session.listening(self._now())
         try:
             got = self._read_one(wait_s)
             reads = 0

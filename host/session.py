@@ -281,6 +281,15 @@ class HostSession:
             # would cut it at the next read.
             self.port.mark_busy(self.now_us & U32)
 
+    def listening(self, now_us: int) -> None:
+        """The host starts reading again at host time `now_us`, after computing: bytes that came
+        meanwhile waited unread, so the line's idle time (LINK-SER-3) counts from here. A board
+        that writes a frame byte by byte (QEMU's USART, a USB-serial adapter's packets) otherwise
+        has the frame it was half through cut whenever a cycle computes for IDLE_FLUSH_US."""
+        if not self._lockstep and isinstance(self.port, SerialPort):   # lockstep: feed marks it
+            self._set_now(now_us)
+            self.port.mark_busy(self.now_us & U32)
+
     def poll(self, now_us: int) -> None:
         """The timers, at host time `now_us` (lockstep: only board time moves them)."""
         self._set_now(now_us)

@@ -530,3 +530,28 @@ def test_lockstep_a_frame_split_after_a_state_is_not_cut_by_the_idle_line_rule()
     session.feed(heartbeat[5:], 0)
     counters = session.port.counters()
     assert session.now_us == 1_010_000 and counters.truncated == 0 and counters.messages_rx == before + 2
+
+
+def test_in_realtime_the_idle_line_counts_only_while_the_host_listens():
+    """LINK-SER-3 drops a frame left unfinished for IDLE_FLUSH_US of idle line. A board that writes
+    a frame byte by byte (QEMU's USART, a USB-serial adapter's packets) leaves the host half a
+    frame whenever a read lands inside one; the host then computes, and the rest waited in the
+    kernel meanwhile: the line was not idle. `listening` (the link calls it as each read begins)
+    restarts the idle time, so the frame is whole; a line that stays idle while the host listens
+    still drops it."""
+    idle = spec.LIMIT["IDLE_FLUSH_US"]
+    for listens, truncated in ((True, 0), (False, 1)):
+        session, board = connected()
+        frame = board.port.encode(make("HEARTBEAT", uptime_ms=5, mode=Mode.DISARMED))[0]
+        received = session.counters_snapshot()["link"]["messages_rx"]
+        session.feed(frame[:7], 10 * MS, 0)
+        if listens:
+            session.listening(10 * MS + idle + 500)   # a cycle computed past the idle time
+        session.feed(frame[7:], 10 * MS + idle + 600, 0)
+        link = session.counters_snapshot()["link"]
+        assert (link["truncated"], link["messages_rx"] - received) == (truncated, 1 - truncated)
+    session, board = connected()
+    session.feed(frame[:7], 20 * MS, 0)
+    session.listening(20 * MS)
+    session.poll(20 * MS + idle)   # listened for the idle time and nothing came
+    assert session.counters_snapshot()["link"]["truncated"] == 1
