@@ -49,14 +49,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--board-clock-start", type=int, default=None, metavar="US",
                         help="board clock at the start, u32 microseconds (default: the scenario's [board])")
     parser.add_argument("--await-host-return", type=float, default=0.0, metavar="S",
-                        help="realtime, pty: after the host has gone, run on alone and wait this long (wall clock) "
+                        help="realtime, pty or an external board: after the host has gone, run on alone and wait this long (wall clock) "
                              "for a new host on the link (a restarted host process) (default: 0, the run ends)")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND[:KEY=VALUE,...]", help=FAULT_HELP)
     parser.add_argument("--firmware", default="python", metavar="python|c|qemu|serial:HOST_DEV,PLANT_DEV",
                         help="the board's firmware: python (the stub, in this process), c (the C firmware's POSIX "
                              "program, build/fw/host/auvhil-fw), qemu (its STM32F405 image under qemu-system-arm), "
-                             "serial:HOST_DEV,PLANT_DEV (a real board: USART1 for the host, USART2 the plant link); "
-                             "all but python in lockstep only (default: python)")
+                             "serial:HOST_DEV,PLANT_DEV (a real board: USART1 for the host, USART2 the plant link), "
+                             "in realtime on the board's own clock (default: python)")
     parser.add_argument("--capture", default=None, metavar="STEM",
                         help="record the link's traffic both ways: STEM.pcap (serial or CAN), and on CAN also "
                              "STEM.log (candump) and STEM.blf (docs/RECORDING.md)")
@@ -194,14 +194,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_external(args, world, firmware, out) -> int:
-    """The world here, the board's firmware on the other end of its plant link (lockstep)."""
+    """The world here, the board's firmware on the other end of its plant link: in lockstep, or
+    in realtime on the board's own clock."""
     import signal
     import sys
 
     from auvhil.provenance import provenance, write_atomically
     from emulator.board_process import open_board
     from emulator.core import BoardEmulator, Mode
-    from emulator.drivers import LockstepDriver
+    from emulator.drivers import BoardRealtimeDriver, LockstepDriver
     from emulator.external_board import BoardError, BoardNotices, ExternalBoard
     from protocol.port import LinkKind
     from protocol.spec import UART_BAUD
@@ -222,7 +223,8 @@ def _run_external(args, world, firmware, out) -> int:
                 try:
                     core = BoardEmulator(world, LinkKind.SERIAL, Mode(args.mode), on_record=record,
                                          external_board=lambda hal, config: ExternalBoard(
-                                             link, hal, config, reply_s=args.grace, boot_s=boot_s),
+                                             link, hal, config, realtime=args.mode == "realtime",
+                                             reply_s=args.grace, boot_s=boot_s),
                                          firmware_name=str(firmware))
                 except ConfigError as err:
                     return _fail(str(err), 2)
@@ -237,13 +239,18 @@ def _run_external(args, world, firmware, out) -> int:
                     except OSError as err:
                         return _fail(f"--link-file {args.link_file}: cannot write ({err.strerror or err})", 2)
                 print(peer, flush=True)
-                print(f"emulator: {world.name}, lockstep, board {firmware}; waiting for the host on {peer}",
+                print(f"emulator: {world.name}, {args.mode}, board {firmware}; waiting for the host on {peer}",
                       file=sys.stderr)
                 stop: list[int] = []
                 for signum in (signal.SIGINT, signal.SIGTERM):
                     signal.signal(signum, lambda number, frame: stop.append(number))
-                driver = LockstepDriver(core, BoardNotices(link), grace_s=args.grace, start_grace_s=args.start_grace,
-                                        should_stop=lambda: signal.Signals(stop[0]).name if stop else None)
+                options = dict(grace_s=args.grace, start_grace_s=args.start_grace,
+                               should_stop=lambda: signal.Signals(stop[0]).name if stop else None)
+                if core.mode is Mode.LOCKSTEP:
+                    driver = LockstepDriver(core, BoardNotices(link), **options)
+                else:
+                    driver = BoardRealtimeDriver(core, BoardNotices(link), host_return_s=args.await_host_return,
+                                                 **options)
                 outcome = driver.run()
                 record(core.footer_record(outcome))
         except FileNotFoundError as err:

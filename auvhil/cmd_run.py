@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the board's firmware: python (the stub, in the emulator's process), c (the C "
                              "firmware's POSIX program), qemu (its STM32F405 image under qemu-system-arm), "
                              "serial:HOST_DEV,PLANT_DEV (a real STM32F4: the host on its USART1, the emulator's "
-                             "plant on its USART2); all but python in lockstep over a serial host link "
+                             "plant on its USART2); all but python over a serial host link, the board's own "
                              "(default: python)")
     parser.add_argument("--duration", type=float, default=None, help="simulated seconds at most (default: the scenario's)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the world's random draws (default: the scenario's)")
@@ -97,9 +97,9 @@ def run(args: argparse.Namespace) -> int:
                                   f"runs on alone after its host died, without waiting for another)")
         ground_control.check(args)
         firmware = parse_firmware_spec(args.firmware)
-        if firmware.external and (args.link != "pty" or args.mode != "lockstep"):
-            raise ConfigError(f"--firmware {firmware}: an external board flies over a serial host link in lockstep "
-                              f"(got --link {args.link} --mode {args.mode})")
+        if firmware.external and args.link != "pty":
+            raise ConfigError(f"--firmware {firmware}: an external board flies over a serial host link, its own "
+                              f"(got --link {args.link})")
         if args.live is not None and not 0 <= args.live <= 65535:
             raise ConfigError(f"--live {args.live}: a TCP port, 0..65535")
         if not 0 <= args.live_wait <= 3600 or (args.live_wait and args.live is None):

@@ -35,6 +35,13 @@ machine or on how the host's bytes were cut into reads.
 
 Realtime: `advance(now_us)` with wall-clock time; host input is delivered when it arrives and
 the firmware ticks then and at every boundary; lateness acts on the vehicle and is recorded.
+An external board in realtime ticks on its own clock: `await_board()` until its first cycle
+after the host's handshake (simulated time 0, that cycle's board time the clock's start), then
+`advance(now_us)` steps the world, sends the samples as they arrive and applies what the board
+reported (its pulses when they come, a record per cycle with its lateness on the board's own
+grid). The board clock is the board's: simulated time maps to it by the offset its reports show
+(the largest of board time minus arrival over the last BOARD_OFFSET_WINDOW, so that a sample is
+never stamped in the board's future, where the firmware would refuse it).
 """
 
 from __future__ import annotations
@@ -58,6 +65,7 @@ from emulator.sensors import Imu, PositioningSystem, source_rng
 from emulator.world import LineConfig, World, default_command_latency_us
 from firmware_stub import BoardConfig, Firmware, Handshake, MavlinkPositioning
 from protocol import spec
+from protocol.clock import diff_u32
 from protocol.mavlink import dialect
 from protocol.port import LinkKind, make_port
 from protocol.sequence import SeqEvent
@@ -72,6 +80,9 @@ HELLO_ID = spec.BY_NAME["HELLO"].id
 NEVER = 1 << 62
 # Faults that act on the plant and the sensors the emulator owns, so also on a board it does not run.
 EXTERNAL_BOARD_FAULT_KINDS = ("positioning_dropout", "stuck_thruster", "current_gust", "host_kill")
+BOARD_OFFSET_WINDOW = 64
+"""Realtime, an external board: its reports (about half a second) over which the board clock's
+offset from simulated time is taken, so that a clock running slower than the wall's is followed."""
 FREE_RUN_LIMIT_US = (spec.LIMIT["CMD_TIMEOUT_MS"] + spec.LIMIT["HEARTBEAT_TIMEOUT_MS"]) * 1000 + 2 * CYCLE_US
 """After the host is lost, the board runs on by itself at most this long: every watchdog that
 can fire has fired (the heartbeat timeout is the longest) and a cycle has shown the outputs."""
@@ -111,7 +122,7 @@ class BoardEmulator:
         self.external = external_board is not None
         self.firmware_name = firmware_name
         if self.external:
-            _check_external(world, link, Mode(mode), external_positioning)
+            _check_external(world, link, external_positioning)
         self.mode = Mode(mode)
         self.link_kind = link
         self.link_rate = link_rate or (spec.UART_BAUD if link is LinkKind.SERIAL else DEFAULT_CAN_BITRATE)
@@ -217,6 +228,16 @@ class BoardEmulator:
         self._neutral_since_loss_us: int | None = None
         self._last_command_board_us: int | None = None
         self._board_failure: str | None = None
+        # Realtime, an external board: its clock against simulated time, and the host's traffic.
+        self._board_offsets: deque[int] = deque(maxlen=BOARD_OFFSET_WINDOW)
+        self._board_time_us: int | None = None   # the latest report's board time, and unwrapped
+        self._board_unwrapped_us = 0
+        self._board_cycle0 = 0
+        self._host_rx_consumed = 0
+        self.host_heard_us = 0
+        """Realtime, an external board: simulated time at which the board last read host bytes."""
+        self._last_cycle_counters: dict[str, Any] | None = None
+        self._counters_before_return: dict[str, Any] | None = None
 
     def _boot_firmware(self) -> Firmware:
         """The firmware as the board boots it: its positioning input is the MAVLink parser on the
@@ -270,6 +291,21 @@ class BoardEmulator:
         if notices[-1].msg_id == 0 and self.ticks and self.wait_for == "answer":
             deliver_us = self._deliver_window()
             self._advance_to(deliver_us)
+
+    def await_board(self) -> bool:
+        """Realtime, an external board, before the start: take what the board reported. Its first
+        cycle after the host's handshake starts the clock (simulated time 0 at that cycle's board
+        time, as the host's first bytes start it with the stub); True once started."""
+        for tick in self.firmware.serve():
+            if not self.started and tick.cycle and self.firmware.handshake is not Handshake.NONE:
+                self.started = True
+                self.hal.clock_start_us = tick.board_time_us
+                self._board_cycle0 = tick.cycles
+                self._host_rx_consumed = tick.rx_consumed
+                self._event("clock_started", "the board's first cycle after the host's handshake: simulated time 0")
+            if self.started:
+                self._board_ticked(tick, 0)
+        return self.started
 
     def positioning_input(self, data: bytes, now_us: int) -> None:
         """Realtime, external positioning: bytes the real positioning system sent, arrived at now_us."""
@@ -353,7 +389,11 @@ class BoardEmulator:
 
     def next_event_us(self) -> int:
         """Realtime: when something is next due (a boundary, bytes reaching the board or the host)."""
-        due = [self.ticks * CYCLE_US]
+        if self.external:   # the board ticks itself: the samples' arrivals
+            queues = (self.hal.imu, self.hal.poses, self.hal.obstacle_fixes)
+            due = [t for t in (q.next_arrival_us() for q in queues) if t is not None] or [self.now_us + CYCLE_US]
+        else:
+            due = [self.ticks * CYCLE_US]
         if self._arrivals:
             due.append(self._arrivals[0])
         if self.positioning_link is not None:
@@ -527,7 +567,9 @@ class BoardEmulator:
             if boundary:
                 self._close_boundary(t, t)
         self._integrate_to(t_end)
-        if realtime and self.ticks * CYCLE_US <= t_end:
+        if realtime and self.external:
+            self._serve_board(t_end)
+        elif realtime and self.ticks * CYCLE_US <= t_end:
             nominal = t_end - t_end % CYCLE_US
             self._reset_if_due(t_end)
             self._tick_firmware(t_end)
@@ -577,9 +619,43 @@ class BoardEmulator:
             self._next_imu_us += self.imu.period_us
 
     def _tick_firmware(self, t_us: int) -> None:
-        fw = self.firmware
         self.hal.now_us = t_us
-        fw.tick(self.hal.micros())
+        self.firmware.tick(self.hal.micros())
+        self._after_tick()
+
+    def _serve_board(self, t_us: int) -> None:
+        """Realtime, an external board: the samples arrived by t leave, what it reported is applied."""
+        self.hal.now_us = t_us
+        for tick in self.firmware.serve():
+            self._board_ticked(tick, t_us)
+
+    def _board_ticked(self, tick: Any, t_us: int) -> None:
+        """A tick the external board reported, seen at t: its clock's offset, the host's traffic,
+        and for a cycle the record (its STATE sent once handshaken, BOARD-SCHED-1)."""
+        b = tick.board_time_us
+        if self._board_time_us is not None:
+            self._board_unwrapped_us += diff_u32(b, self._board_time_us)
+        self._board_time_us = b
+        self._board_offsets.append(self._board_unwrapped_us - t_us)
+        self.hal.clock_start_us = (b - self._board_unwrapped_us + max(self._board_offsets)) & 0xFFFF_FFFF
+        if tick.rx_consumed != self._host_rx_consumed:
+            if self._lost is not None and self._counters_before_return is None:
+                # A new host, if it is one: the board's counters before it read its first bytes
+                # (the last cycle's; this tick's, a cycle's or not, may hold them already).
+                self._counters_before_return = self._last_cycle_counters
+            self._host_rx_consumed = tick.rx_consumed
+            self.host_heard_us = t_us
+        self._after_tick()
+        if tick.cycle:
+            if self.firmware.handshake is Handshake.OK:
+                self._states_in_record += 1
+            record = self._close_boundary((tick.cycles - self._board_cycle0) * CYCLE_US, t_us, board_time_us=b,
+                                          late_us=tick.late_us)
+            self._last_cycle_counters = record["counters"]
+
+    def _after_tick(self) -> None:
+        """What a tick did: the commands it applied (their ages), its mode and handshake changes."""
+        fw = self.firmware
         if fw.counters.cmds_applied != self._cmds_applied:
             self._cmds_in_record += fw.counters.cmds_applied - self._cmds_applied
             self._cmds_applied = fw.counters.cmds_applied
@@ -600,19 +676,24 @@ class BoardEmulator:
                 self._event("mode", f"{fw.mode.name}{reason}")
             self._seen = seen
 
-    def _close_boundary(self, nominal_us: int, tick_us: int) -> None:
-        """A cycle boundary was ticked: record it, and open the next lockstep window."""
+    def _close_boundary(self, nominal_us: int, tick_us: int, board_time_us: int | None = None,
+                        late_us: int | None = None) -> dict[str, Any]:
+        """A cycle boundary was ticked: record it, and open the next lockstep window. An external
+        board in realtime says its tick's board time and lateness (on its grid, in its clock)."""
         skipped = nominal_us // CYCLE_US - self.ticks
         self.ticks = nominal_us // CYCLE_US + 1
+        late_us = tick_us - nominal_us if late_us is None else late_us
         if self.mode is Mode.REALTIME:
-            self.tick_lateness_us.add(tick_us - nominal_us)
+            self.tick_lateness_us.add(late_us)
         if self._lost is not None and self._neutral_since_loss_us is None and self.firmware.mode != spec.Mode.ARMED:
             self._neutral_since_loss_us = tick_us
             self._event("outputs_neutral", "the board drives every output neutral without its host")
-        self._on_record(self._tick_record(nominal_us, tick_us, skipped))
+        record = self._tick_record(nominal_us, tick_us, skipped, board_time_us, late_us)
+        self._on_record(record)
         self._states_in_record = 0
         self._applied_in_record = []
         self._cmds_in_record = 0
+        return record
 
     def _open_window(self) -> None:
         """Lockstep: the boundary about to be ticked opens a new window (its STATE, its answer)."""
@@ -687,8 +768,9 @@ class BoardEmulator:
         summary reconciles the new host's frames against what the board counted since."""
         if self._lost is None:
             return
-        self._lost = self._lost_at_us = self._neutral_since_loss_us = None
-        self._event("host_returned", "a new host opened the link", counters=self._counters())
+        counters = self._counters_before_return or self._counters()
+        self._lost = self._lost_at_us = self._neutral_since_loss_us = self._counters_before_return = None
+        self._event("host_returned", "a new host opened the link", counters=counters)
 
     def board_failed(self, detail: str) -> None:
         """The driver's news: the external board is gone, silent, restarted or refused a tick.
@@ -797,13 +879,14 @@ class BoardEmulator:
             counters.update(self.positioning_link.counters())
         return counters
 
-    def _tick_record(self, nominal_us: int, tick_us: int, skipped: int) -> dict[str, Any]:
+    def _tick_record(self, nominal_us: int, tick_us: int, skipped: int, board_time_us: int | None,
+                     late_us: int) -> dict[str, Any]:
         fw, state = self.firmware, self.plant_state
         e = fw.estimate
         snapshot = self.world.obstacle_timeline(tick_us * 1e-6)
         record = {
             "record": "tick", "tick": nominal_us // CYCLE_US, "sim_time_us": tick_us,
-            "board_time_us": self.hal.board_time(tick_us),
+            "board_time_us": self.hal.board_time(tick_us) if board_time_us is None else board_time_us,
             "x": state.x.tolist(), "pwm_us": list(self.pwm_us), "thrust_n": state.thrust_n.tolist(),
             "mode": fw.mode.name, "failsafe_reason": fw.failsafe_reason.name, "handshake": fw.handshake.value,
             "state_sent": self._states_in_record > 0,
@@ -819,7 +902,7 @@ class BoardEmulator:
             "counters": self._counters(),
         }
         if self.mode is Mode.REALTIME:
-            record["tick_late_us"] = tick_us - nominal_us
+            record["tick_late_us"] = late_us
             record["ticks_skipped"] = skipped
         return record
 
@@ -837,12 +920,9 @@ class BoardEmulator:
                 "monitors": monitors, "faults": self.fault_report(), **(extra or {})}
 
 
-def _check_external(world: World, link: LinkKind, mode: Mode, external_positioning: bool) -> None:
+def _check_external(world: World, link: LinkKind, external_positioning: bool) -> None:
     """What an external board cannot do here: say so before anything starts."""
     problems = []
-    if mode is not Mode.LOCKSTEP:
-        problems.append("runs in lockstep only (its realtime mode, on the board's own clock, is not driven from "
-                        "here yet)")
     if link is not LinkKind.SERIAL:
         problems.append("has a serial host link only (the C builds have no CAN controller)")
     if external_positioning:

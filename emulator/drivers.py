@@ -5,7 +5,9 @@
 
 `run()` waits on the link (wall clock) as the core needs: in lockstep for the host's first bytes
 (`start_grace_s`), then for the answer to each STATE that reached the host, or for any host bytes
-while there is no STATE stream (`grace_s`); in realtime it ticks at wall-clock 100 Hz. A host
+while there is no STATE stream (`grace_s`); in realtime it ticks at wall-clock 100 Hz. With an
+external board in realtime (`BoardRealtimeDriver`) the board ticks on its own clock and the
+driver waits on its plant link. A host
 silent for the grace period is declared silent, a link that reports the peer gone ends it; the
 board then runs on by itself until its watchdogs have acted (`core.settled`), and the outcome
 names the side.
@@ -25,6 +27,7 @@ from collections.abc import Callable
 from typing import Any
 
 from emulator.core import BoardEmulator, Outcome
+from emulator.board_process import BoardGoneError
 from emulator.external_board import BoardError, BoardNotices
 from protocol.port import LinkKind
 from transport import (ByteLink, FrameLink, LinkError, LinkNotSelectableError, LinkPeerGoneError, LinkTimeoutError,
@@ -227,28 +230,36 @@ class LockstepDriver(_Driver):
             core.host_lost("host_silent", f"silent for {self.grace_s:g} s of wall-clock time ({what})")
 
 
-class RealtimeDriver(_Driver):
-    """Realtime: wall-clock 100 Hz ticks; the firmware also ticks whenever host bytes arrive.
+class _WallClockDriver(_Driver):
+    """A realtime driver: simulated time is the wall clock's since the start (`_t0_ns`)."""
+
+    def __init__(self, *args, clock_ns: Callable[[], int] = time.monotonic_ns, host_return_s: float = 0.0,
+                 **kwargs) -> None:
+        """`host_return_s`: after the host has gone, wait this long (wall clock) for a new host
+        (a restarted host process), the board running on alone."""
+        super().__init__(*args, **kwargs)
+        self._clock_ns = clock_ns
+        self.host_return_s = host_return_s
+        self._t0_ns: int | None = None
+
+    def sim_time_us(self) -> int:
+        """Wall-clock time since the start, not the core's last advance: a unit read between two
+        ticks is stamped when it was read."""
+        return 0 if self._t0_ns is None else max((self._clock_ns() - self._t0_ns) // 1000, self.core.now_us)
+
+
+class RealtimeDriver(_WallClockDriver):
+    """Realtime: wall-clock 100 Hz ticks; the firmware also ticks whenever host bytes arrive (the
+    host's first bytes arrive at simulated 0; a new host comes back on a pty link only).
     `positioning`: a real positioning system's endpoint (emulator/positioning_endpoint.py) whose
     bytes reach the board's positioning UART when they arrive, and which gets what the board
     writes there (the core was made with external_positioning)."""
 
-    def __init__(self, *args, clock_ns: Callable[[], int] = time.monotonic_ns, positioning: Any = None,
-                 host_return_s: float = 0.0, **kwargs) -> None:
-        """`host_return_s`: after the host has gone, wait this long (wall clock) for a new host
-        on the link (a restarted host process; a pty link only), the board running on alone."""
+    def __init__(self, *args, positioning: Any = None, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self._clock_ns = clock_ns
         self.positioning = positioning
         self._also = () if positioning is None else (positioning,)
-        self.host_return_s = host_return_s
         self._gone_ns: int | None = None
-        self._t0_ns: int | None = None
-
-    def sim_time_us(self) -> int:
-        """Wall-clock time since the host's first bytes (which arrive at 0), not the core's last
-        advance: a unit read between two ticks is stamped when it was read."""
-        return 0 if self._t0_ns is None else max((self._clock_ns() - self._t0_ns) // 1000, self.core.now_us)
 
     def run(self) -> Outcome:
         core = self.core
@@ -331,3 +342,79 @@ class RealtimeDriver(_Driver):
             core.advance(core.now_us)  # the firmware reads it at once
         for chunk in core.take_positioning_output():
             self.positioning.write(chunk)
+
+
+class BoardRealtimeDriver(_WallClockDriver):
+    """Realtime with an external board (docs/FIRMWARE.md, "Realtime with an external board"): the
+    board ticks on its own clock, so the driver only keeps the world at wall-clock time, waking
+    when a sample arrives or the board reports (its plant link readable). The host link is the
+    board's: the host is silent when the board has read none of its bytes for the grace period,
+    and back (`host_return_s`, after a restarted host process) when it reads some again."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        if not self.core.external:
+            raise ValueError("BoardRealtimeDriver drives an external board's core")
+        self._lost_ns: int | None = None
+        self._lost_heard_us = 0
+
+    def run(self) -> Outcome:
+        try:
+            return self._run()
+        except BoardError as err:   # nothing drives the plant any more
+            self.core.board_failed(str(err))
+            return self.core.outcome()
+
+    def _run(self) -> Outcome:
+        core = self.core
+        started_ns = self._clock_ns()
+        while not core.started:
+            if self._stopped():
+                return self.outcome
+            self._poll(POLL_S)
+            if core.await_board():
+                self._t0_ns = self._clock_ns()
+                break
+            if (self._clock_ns() - started_ns) * 1e-9 >= self.start_grace_s:
+                return Outcome(False, "host_never_connected",
+                               f"host: no handshake with the board within the start-up grace of "
+                               f"{self.start_grace_s:g} s", "host")
+        while True:
+            if self._stopped():
+                return self.outcome
+            now_us = self.sim_time_us()
+            core.advance(now_us)
+            if self._host_came_back(now_us):
+                continue
+            if core.settled and self._lost_ns is None:
+                return core.outcome()
+            if not core.host_is_lost and now_us - core.host_heard_us >= self.grace_s * 1e6:
+                core.host_lost("host_silent", f"silent for {self.grace_s:g} s (the board read none of its bytes)")
+            wait_ns = core.next_event_us() * 1000 - (self._clock_ns() - self._t0_ns)
+            self._poll(min(max(wait_ns * 1e-9, 0.0), POLL_S))
+
+    def _poll(self, timeout_s: float) -> None:
+        try:
+            self.end.link.poll(timeout_s)
+        except BoardGoneError as err:
+            raise BoardError(f"gone: {err}") from None
+
+    def _host_came_back(self, now_us: int) -> bool:
+        """With host_return_s: while the host is lost, whether the board has read a new host's
+        bytes (then the core is told); past host_return_s the loss is final."""
+        core = self.core
+        if not self.host_return_s or not core.host_is_lost or core.outcome().ok:
+            self._lost_ns = None
+            return False
+        now = self._clock_ns()
+        if self._lost_ns is None:
+            self._lost_ns, self._lost_heard_us = now, core.host_heard_us
+        if (now - self._lost_ns) * 1e-9 >= self.host_return_s:
+            self.host_return_s = 0.0
+            self._lost_ns = None
+            return False
+        if core.host_heard_us == self._lost_heard_us:
+            return False
+        self._lost_ns = None
+        core.host_returned()
+        return True

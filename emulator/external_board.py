@@ -1,6 +1,7 @@
-"""The board's firmware on another processor, in the emulator's lockstep: the C firmware's POSIX
-program, its STM32F405 image under QEMU, or a real STM32F4 (emulator/board_process.py starts or
-opens each), driven over its plant link (docs/FIRMWARE.md, "The plant link").
+"""The board's firmware on another processor: the C firmware's POSIX program, its STM32F405 image
+under QEMU, or a real STM32F4 (emulator/board_process.py starts or opens each), driven over its
+plant link (docs/FIRMWARE.md, "The plant link"), in the emulator's lockstep or in realtime on the
+board's own clock.
 
 `ExternalBoard` stands where the in-process firmware stub stands in the emulator core
 (emulator/core.py): the core ticks it at the simulated times it would tick the stub, and it
@@ -21,6 +22,14 @@ driver's end for them), delivered at the simulated time the core would deliver t
 the emulator's, the board reads each host frame at the simulated time the stub would, and a run
 is deterministic.
 
+In realtime (`realtime=True`) the board ticks itself: `serve(now_us)` sends the samples that
+have arrived by now and takes what the board reported since, each tick's OUTPUT (whose pulses
+drive the plant at once) and, after every cycle's, COUNTERS; it returns the ticks as
+`BoardTick`s, a cycle's with its lateness on the board's own 10 ms grid, which this class
+follows as the firmware keeps it (a cycle more than a period late restarts the grid there,
+BOARD-CLK-2). The RX_FRAME notices date the commands: the first OUTPUT whose rx_consumed
+covers a command's end is the tick that read it.
+
 What the plant link does not carry, the records leave empty: the board's state estimate and
 STATE's flags go to the host only (the host's log has them), and why a host HELLO was refused.
 The board's counters come with every OUTPUT (COUNTERS), so the summary's reconciliation per
@@ -30,6 +39,7 @@ direction works as with the stub.
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -38,9 +48,11 @@ from typing import Any
 from emulator.board_process import BoardGoneError, BoardLink
 from firmware_stub import BoardConfig, Handshake
 from protocol import plant_link, spec
+from protocol.clock import diff_u32
 from protocol.port import LinkCounters
 
 U32 = 0xFFFF_FFFF
+CYCLE_US = spec.CYCLE_MS * 1000
 COMMAND_ID = spec.BY_NAME["THRUSTER_CMD"].id
 HANDSHAKES = (Handshake.NONE, Handshake.OK, Handshake.INCOMPATIBLE)
 """OUTPUT's handshake byte: 0 none, 1 ok, 2 incompatible."""
@@ -64,6 +76,20 @@ class CommandSeen:
     age_us: int
 
 
+@dataclass(frozen=True)
+class BoardTick:
+    """A realtime tick the board reported: its board time and host bytes read by then (OUTPUT);
+    for a cycle (COUNTERS followed), the cycles since realtime began (skipped ones counted), how
+    late it ran after its boundary on the board's grid, and the boundaries it skipped."""
+
+    board_time_us: int
+    rx_consumed: int
+    cycle: bool
+    cycles: int = 0
+    late_us: int = 0
+    skipped: int = 0
+
+
 def check_hello(hello: Any) -> None:
     """The board on the plant link must speak this build's plant link and host link."""
     wanted = (plant_link.PLANT_LINK_VERSION, spec.WIRE_VERSION, spec.SCHEMA_HASH, plant_link.PLANT_HASH)
@@ -83,10 +109,11 @@ class ExternalBoard:
     flags = None
     peer_problem = None
 
-    def __init__(self, link: BoardLink, hal: Any, config: BoardConfig, *, reply_s: float = 5.0,
-                 boot_s: float = 10.0) -> None:
+    def __init__(self, link: BoardLink, hal: Any, config: BoardConfig, *, realtime: bool = False,
+                 reply_s: float = 5.0, boot_s: float = 10.0) -> None:
         self.link = link
         self.hal = hal
+        self.realtime = realtime
         self.reply_s = reply_s
         try:
             hello = link.take("PLANT_HELLO", boot_s)
@@ -107,10 +134,22 @@ class ExternalBoard:
         self._board = dict.fromkeys(BOARD_COUNTERS, 0)
         self._horizon = 0
         self._commands: list[Any] = []  # THRUSTER_CMD notices delivered, not yet read by a tick
+        if realtime:
+            self._pending: Any = None       # an OUTPUT whose COUNTERS may still come (a cycle's)
+            self._read: list[tuple[Any, int]] = []   # commands read since the last cycle, with when
+            self._next_cycle_us: int | None = None  # the board's next boundary, as its firmware keeps it
+            self._cycles = 0
+            self._heard_s: float | None = None   # silent until the host speaks: the core's start grace
+            # The board's own clock from the host's first byte (so that it speaks when a host is
+            # there), COUNTERS after every cycle's OUTPUT.
+            link.plant_send("TICK", timeout_s=reply_s, board_time_us=0, rx_horizon=0,
+                            flags=plant_link.TICK_START_REALTIME | plant_link.TICK_AWAIT_HOST
+                            | plant_link.TICK_REPORT_COUNTERS)
+            return
         # Power-on: one tick a cycle before simulated time 0 puts the board in lockstep (it reads
         # its host link from then on, and announces what arrives) and sets its cycle's phase, so
         # that every boundary the core ticks is one of the firmware's.
-        self.tick((hal.micros() - spec.CYCLE_MS * 1000) & U32)
+        self.tick((hal.micros() - CYCLE_US) & U32)
 
     # ------------------------------------------------------------------ the core's firmware
 
@@ -135,6 +174,68 @@ class ExternalBoard:
         if output.board_time_us != now_us:
             raise BoardError(f"refused the TICK at board time {now_us} us (it answered {output.board_time_us} us)")
         self._apply(output, counters, now_us)
+
+    def serve(self) -> list[BoardTick]:
+        """Realtime: send the samples that have arrived by the HAL's now; take what the board
+        reported since the last call (its pulses drive the plant through the HAL at once)."""
+        link = self.link
+        self._send_samples(self.hal)
+        messages, link.plant_in = link.plant_in, []
+        now_s = time.monotonic()
+        if not messages:
+            if self._heard_s is not None and now_s - self._heard_s > self.reply_s:
+                raise BoardError(f"silent: nothing on the plant link for {self.reply_s:g} s (a realtime board "
+                                 "reports every cycle)")
+            return []
+        self._heard_s = now_s
+        ticks = []
+        for message in messages:
+            name = message.NAME
+            if name == "OUTPUT":
+                if self._pending is not None:
+                    ticks.append(self._reported(self._pending, None))
+                self._pending = message
+                self._apply_output(message)
+            elif name == "COUNTERS":
+                if self._pending is None:
+                    raise BoardError("sent COUNTERS without the OUTPUT of its cycle")
+                ticks.append(self._reported(self._pending, message))
+                self._pending = None
+            elif name == "RX_FRAME":
+                if message.msg_id == COMMAND_ID:
+                    self._commands.append(message)
+            elif name == "PLANT_HELLO":
+                raise BoardError("restarted (a second PLANT_HELLO): its state and counters are gone")
+        return ticks
+
+    def _reported(self, output: Any, counters: Any) -> BoardTick:
+        """A realtime tick: the commands its OUTPUT shows read, and for a cycle its counters, the
+        command in effect and its place on the board's grid."""
+        read = [c for c in self._commands if _within(c.rx_end, output.rx_consumed)]
+        self._commands = self._commands[len(read):]
+        self._read += [(c, output.board_time_us) for c in read]
+        if counters is None:
+            return BoardTick(output.board_time_us, output.rx_consumed, False)
+        applied_before = self.counters.cmds_applied
+        self._apply_counters(counters)
+        if self.counters.cmds_applied != applied_before and self._read:
+            last, read_us = self._read[-1]   # commands are handled in order: the newest read is in effect
+            self.last_command = CommandSeen(last.host_cycle, last.state_time_us, read_us,
+                                            (read_us - last.state_time_us) & U32)
+        self._read = []
+        if self.mode != spec.Mode.ARMED:
+            self.last_command = None
+        b = output.board_time_us
+        late = skipped = 0
+        if self._next_cycle_us is not None:
+            late = diff_u32(b, self._next_cycle_us)
+            if late >= CYCLE_US:   # more than a period late: the firmware skips and restarts its grid here
+                skipped = (late - CYCLE_US) // CYCLE_US + 1
+                late -= skipped * CYCLE_US
+                self._next_cycle_us = b
+            self._cycles += 1 + skipped
+        self._next_cycle_us = ((b if self._next_cycle_us is None else self._next_cycle_us) + CYCLE_US) & U32
+        return BoardTick(b, output.rx_consumed, True, self._cycles, late, skipped)
 
     def link_counters(self) -> LinkCounters:
         return self._link
@@ -171,13 +272,8 @@ class ExternalBoard:
 
     def _apply(self, output: Any, counters: Any, now_us: int) -> None:
         applied_before = self.counters.cmds_applied
-        for name in FIRMWARE_COUNTERS:
-            setattr(self.counters, name, getattr(counters, name))
-        self._link = LinkCounters(**{name: getattr(counters, name) for name in LINK_COUNTERS})
-        self._board = {name: getattr(counters, name) for name in BOARD_COUNTERS}
-        self.mode = spec.Mode(output.mode)
-        self.failsafe_reason = spec.FailsafeReason(output.failsafe_reason)
-        self.handshake = HANDSHAKES[output.handshake]
+        self._apply_counters(counters)
+        self._apply_output(output)
         read = [c for c in self._commands if _within(c.rx_end, output.rx_consumed)]
         self._commands = self._commands[len(read):]
         if self.counters.cmds_applied != applied_before and read:
@@ -186,6 +282,18 @@ class ExternalBoard:
                                             (now_us - last.state_time_us) & U32)
         if self.mode != spec.Mode.ARMED:
             self.last_command = None
+
+    def _apply_counters(self, counters: Any) -> None:
+        for name in FIRMWARE_COUNTERS:
+            setattr(self.counters, name, getattr(counters, name))
+        self._link = LinkCounters(**{name: getattr(counters, name) for name in LINK_COUNTERS})
+        self._board = {name: getattr(counters, name) for name in BOARD_COUNTERS}
+
+    def _apply_output(self, output: Any) -> None:
+        """The board's mode and its pins: new pulses drive the plant (through the HAL) now."""
+        self.mode = spec.Mode(output.mode)
+        self.failsafe_reason = spec.FailsafeReason(output.failsafe_reason)
+        self.handshake = HANDSHAKES[output.handshake]
         pulses = tuple(getattr(output, f"pwm_{j}") for j in range(1, spec.N_THRUSTERS + 1))
         if pulses != self.pwm_us:
             self.pwm_us = pulses

@@ -42,6 +42,10 @@ class ArrivalQueue(Generic[T]):
             return self._items.popleft()[1]
         return None
 
+    def next_arrival_us(self) -> int | None:
+        """When the oldest item arrives (None: empty)."""
+        return self._items[0][0] if self._items else None
+
     def clear(self) -> None:
         self._items.clear()
 

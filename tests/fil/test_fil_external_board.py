@@ -2,8 +2,9 @@
 plant link (the POSIX program, or the STM32F405 image under QEMU), and the host flies the board
 on the board's own host link. The pool through the C firmware meets the bars the Python stub
 meets (test_fil_runs.py's assert_pool_flown); two runs with one seed are the same run; QEMU flies
-a short stretch of it reconciled; a bad --firmware is a clear error; a board that dies mid-run
-ends the run naming the board, with no process left.
+a short stretch of it reconciled; in realtime, on the board's own clock, the POSIX program flies
+the pool within the same bars and QEMU to the goal; a bad --firmware is a clear error; a board
+that dies mid-run ends the run naming the board, with no process left.
 
 The end of a run with an external board is the host going quiet after it disarmed (the host link
 is the board's: the emulator cannot see it close), so these runs use a grace of EXTERNAL_GRACE_S
@@ -18,7 +19,9 @@ from pathlib import Path
 
 import pytest
 
+from auvhil.report import EXIT_UNRECONCILED
 from emulator.board_process import missing_tools
+from emulator.faults import parse_fault_option
 from fil_rig import REPO, alive, descendants, fil_run, processes_mentioning
 from test_fil_runs import assert_pool_flown
 
@@ -95,11 +98,82 @@ def test_a_short_stretch_of_the_pool_through_the_stm32_image_under_qemu_is_flown
     assert not processes_mentioning(str(run.out)) and not processes_mentioning(f"{REPO}/build/fw/stm32/auvhil_fw_qemu.elf")
 
 
+def test_the_pool_in_realtime_through_the_c_firmware_reaches_the_goal_on_the_boards_own_clock(tmp_path,
+                                                                                               posix_program):
+    """`--mode realtime`: the board ticks on its own clock (CLOCK_MONOTONIC), the emulator keeps
+    the world at wall-clock time and reads the board's ticks from its reports: a record for every
+    cycle at the board's own board time (the host's STATEs match them), its lateness on the
+    board's grid, the commands dated by the tick that read them."""
+    run = fil_run(tmp_path, firmware="c", mode="realtime", grace_s=EXTERNAL_GRACE_S)
+    assert_pool_flown(run, realtime=True, external_board=True)
+    s, rows = run.summary, run.emulator.rows
+    assert run.emulator.header["mode"] == "realtime" and s["frames"]["commands"]["cmds_applied"] > 900
+    steps = [(b["board_time_us"] - a["board_time_us"]) & 0xFFFF_FFFF for a, b in zip(rows, rows[1:])]
+    assert abs(sorted(steps)[len(steps) // 2] - 10_000) <= 100 and min(steps) > 0   # the board's cycles, its time
+    late = [r["tick_late_us"] for r in rows]
+    assert all(0 <= t < 10_000 for t in late) and sum(r["ticks_skipped"] for r in rows) < 5
+    assert s["timing"]["tick_lateness_ms"]["p50"] < 5.0
+    # Every sample reached the board stamped at or before its own clock: none was refused.
+    assert run.emulator.footer["counters"]["firmware"]["sensor_rejects"] == 0
+    latency = s["timing"]["latency_ms"]
+    assert latency["count"] > 900 and 0 < latency["p50"] < 10.0   # STATE -> the tick that read its command
+    assert sum(r["host_cycle"] is not None for r in rows) > 900
+    # Each record counts what its cycle applied: together, what the board counted.
+    assert sum(r["cmds_applied"] for r in rows) == run.emulator.footer["counters"]["firmware"]["cmds_applied"]
+    assert sum(r["state_sent"] for r in rows) == sum(r["handshake"] == "ok" for r in rows)
+    assert not processes_mentioning(str(run.out)) and not processes_mentioning(f"{REPO}/build/fw/host/auvhil-fw --host pty")
+
+
+def test_a_killed_host_restarted_in_realtime_flies_the_c_firmware_on_and_reconciles(tmp_path, posix_program):
+    """host_kill at 1.5 s, restarted 0.5 s later, each host flying at most 5 s: the board fails
+    safe on its own (CMD_TIMEOUT), the emulator declares the host lost when the board has read
+    nothing of it for the grace (0.5 s, so before the new process can speak) and back when the
+    board reads the new host's bytes; the new host's frames reconcile with the board's counters
+    from before it read its first (the host_returned event's)."""
+    run = fil_run(tmp_path, firmware="c", mode="realtime", duration_s=5.0, grace_s=0.5,
+                  host_faults=(parse_fault_option("host_kill:at_s=1.5,restart_after_s=0.5"),))
+    s, events = run.summary, run.emulator.events
+    names = [e["event"] for e in events]
+    assert names.index("host_silent") < names.index("host_returned"), names
+    lost = next(e for e in events if e["event"] == "host_silent")
+    returned = next(e for e in events if e["event"] == "host_returned")
+    assert any(e["event"] == "mode" and e["detail"] == "FAILSAFE (CMD_TIMEOUT)" and e["sim_time_us"] < lost["sim_time_us"]
+               for e in events)
+    flown = [r for r in run.emulator.rows if r["sim_time_us"] > returned["sim_time_us"] and r["cmds_applied"]]
+    assert len(flown) > 100   # a second of the new host's commands at least
+    assert s["reconciled"], (s["frames"]["host_to_board"]["problems"], s["frames"]["board_to_host"]["problems"])
+    assert [a.split(" (")[0] for a in s["faults"]["host"][0]["actions"]] == ["host killed", "host restarted"]
+    assert not [pid for pid in run.outcome.pids.values() if alive(pid)]
+
+
+@pytest.mark.skipif(missing_tools() is not None, reason=str(missing_tools()))
+def test_the_pool_in_realtime_through_the_stm32_image_under_qemu_reaches_the_goal_on_its_own_clock(tmp_path):
+    """The image's TIM2 clock drives the loop. The whole pool, not a stretch: a host that stops
+    early leaves the vehicle in the moving sphere's way while the world runs on (realtime) until
+    the host's silence ends the run. QEMU hands a host frame to the firmware as its threads are
+    scheduled, and a frame held up past IDLE_FLUSH_US is dropped as truncated (docs/FIRMWARE.md,
+    "Bytes under QEMU"): what is not accepted must be that, and no more than a few in a hundred."""
+    make("fw-stm32")
+    run = fil_run(tmp_path, firmware="qemu", mode="realtime", grace_s=EXTERNAL_GRACE_S)
+    s = run.summary
+    assert run.status in (0, EXIT_UNRECONCILED), (run.status, s["failed_monitors"], s["outcome"])
+    assert s["reached_goal"] and s["collision_cycles"] == 0 and s["cross_track_m"]["rms"] <= 0.015
+    assert s["outcome"]["emulator"]["reason"] == "host_left", s["outcome"]
+    for direction in ("host_to_board", "board_to_host"):
+        frames = s["frames"][direction]
+        rejected = {k: v for k, v in frames["rejected"].items() if v}
+        assert set(rejected) <= {"truncated"}, (direction, rejected)
+        assert frames["sent"] - frames["accepted"] - frames["in_flight_at_end"] <= 0.1 * frames["sent"], frames
+    assert run.emulator.footer["counters"]["firmware"]["sensor_rejects"] == 0
+    assert 0 < run.emulator.footer["counters"]["board"]["tick_cycles_max"] < 1 << 31
+    assert not processes_mentioning(str(run.out)) and not processes_mentioning(f"{REPO}/build/fw/stm32/auvhil_fw_qemu.elf")
+
+
 @pytest.mark.parametrize("argv, expected", [
     (["--firmware", "bogus"], "expected one of python | c | qemu | serial:HOST_DEV,PLANT_DEV"),
     (["--firmware", "serial:/dev/ttyUSB0"], "serial:HOST_DEV,PLANT_DEV"),
-    (["--firmware", "c", "--link", "can"], "an external board flies over a serial host link in lockstep"),
-    (["--firmware", "qemu", "--mode", "realtime"], "an external board flies over a serial host link in lockstep"),
+    (["--firmware", "c", "--link", "can"], "an external board flies over a serial host link, its own"),
+    (["--firmware", "qemu", "--link", "can", "--mode", "realtime"], "an external board flies over a serial host link, its own"),
 ])
 def test_a_bad_firmware_spec_is_a_clear_error(tmp_path, argv, expected):
     out = subprocess.run([sys.executable, "-m", "auvhil.cli", "run", "--out", str(tmp_path), "--no-progress", *argv],
@@ -109,9 +183,10 @@ def test_a_bad_firmware_spec_is_a_clear_error(tmp_path, argv, expected):
 
 
 def test_the_emulator_refuses_what_an_external_board_cannot_do_and_a_missing_device(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "auvhil.cli", "emulator", "--firmware", "c", "--mode", "realtime",
-                          "--out", str(tmp_path)], capture_output=True, text=True, cwd=REPO, timeout=120)
-    assert out.returncode == 2 and "runs in lockstep only" in out.stderr, out.stderr
+    out = subprocess.run([sys.executable, "-m", "auvhil.cli", "emulator", "--firmware", "c", "--fault",
+                          "frame_loss:rate=0.05", "--out", str(tmp_path)], capture_output=True, text=True, cwd=REPO,
+                         timeout=120)
+    assert out.returncode == 2 and "takes only the plant's faults" in out.stderr, out.stderr
     out = subprocess.run([sys.executable, "-m", "auvhil.cli", "emulator", "--mode", "lockstep", "--out", str(tmp_path),
                           "--firmware", "serial:/dev/ttyUSB9,/nonexistent/plant"], capture_output=True, text=True,
                          cwd=REPO, timeout=120)
