@@ -55,8 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--firmware", default="python", metavar="python|c|qemu|serial:HOST_DEV,PLANT_DEV",
                         help="the board's firmware: python (the stub, in this process), c (the C firmware's POSIX "
                              "program, build/fw/host/auvhil-fw), qemu (its STM32F405 image under qemu-system-arm), "
-                             "serial:HOST_DEV,PLANT_DEV (a real board: USART1 for the host, USART2 the plant link), "
-                             "in realtime on the board's own clock (default: python)")
+                             "serial:HOST_DEV,PLANT_DEV (a real board: USART1 for the host, USART2 the plant link): "
+                             "in lockstep driven by TICKs, in realtime on the board's own clock (default: python)")
     parser.add_argument("--capture", default=None, metavar="STEM",
                         help="record the link's traffic both ways: STEM.pcap (serial or CAN), and on CAN also "
                              "STEM.log (candump) and STEM.blf (docs/RECORDING.md)")

@@ -3,7 +3,7 @@
     python -m bench.fil [--scenario pool] [--duration S] [--realtime-duration S] [--qemu-duration S]
                         [--full] [--json OUT]
 
-Six runs of the same scenario and seed, one after the other, in this process's minute:
+Nine runs of the same scenario and seed, one after the other, in this process's minutes:
 
   sim        `auvhil sim`: emulator and host in one process over an in-memory link, lockstep
              (the peer: the same parts without the OS link between them);
@@ -16,7 +16,12 @@ Six runs of the same scenario and seed, one after the other, in this process's m
   c          `auvhil run --firmware c` (lockstep): the C firmware's POSIX program as the board,
              driven over its plant link, the host on the board's own pty;
   qemu       `auvhil run --firmware qemu` (lockstep): the STM32F405 image under qemu-system-arm
-             (--qemu-duration, 3 s by default: QEMU is the slowest; skipped without QEMU).
+             (--qemu-duration, 3 s by default: QEMU is the slowest; skipped without QEMU);
+  pty-realtime, c-realtime, qemu-realtime
+             `auvhil run --mode realtime` over the board's own pty, no line model: the stub (the
+             peer), then the C firmware's POSIX program and its STM32 image under QEMU on their
+             own clocks; each flies the whole scenario (a host that stops early leaves the vehicle
+             in the moving obstacle's way while the world runs on until its silence is seen).
 
 Reported, with the targets (benchmark targets, not tests):
   - lockstep speed: each run's real-time factor (simulated time over the host's flight wall
@@ -28,7 +33,9 @@ Reported, with the targets (benchmark targets, not tests):
     board clock) p50/p99/max; target p99 <= the frames' wire time at 115200 baud (STATE +
     THRUSTER_CMD, 8N1) + 2 ms;
   - bytes per cycle each way (serial runs), against the 115.2 bytes a 10 ms cycle holds at
-    115200 baud.
+    115200 baud;
+  - realtime on the board's own clock: the board's cycle lateness p50/p99 (its own grid) and the
+    STATE -> command latency of each board against the stub's, frames not accepted each way.
 
 Quick by default (6 s of simulated time per lockstep run, 4 s in realtime; --full flies the
 whole scenario). The machine is shared while others work: every figure of one run was measured in
@@ -74,6 +81,10 @@ def _figures(summary: dict, out: Path, flight_wall_s: float) -> dict:
         "deadline_misses": {"judged": t["deadline_misses"], "wall": t["deadline_misses_wall"],
                             "cpu": t["deadline_misses_cpu"]},
         "latency_ms": {k: t["latency_ms"][k] for k in ("p50", "p99", "max")},
+        "tick_lateness_ms": {k: t["tick_lateness_ms"][k] for k in ("p50", "p99", "max")} if "tick_lateness_ms" in t
+        else None,
+        "not_accepted": {d: summary["frames"][d]["sent"] - summary["frames"][d]["accepted"]
+                         - summary["frames"][d]["in_flight_at_end"] for d in ("host_to_board", "board_to_host")},
         "reconciled": summary["reconciled"], "passed": summary["passed"], "failed_monitors": summary["failed_monitors"],
     }
     transport = (host.footer or {}).get("counters", {}).get("transport", {})
@@ -91,14 +102,14 @@ def run_sim(scenario: str, duration_s: float, out: Path) -> dict:
 
 
 def run_processes(scenario: str | Path, link: str, mode: str, duration_s: float, out: Path,
-                  firmware: str = "python") -> dict:
+                  firmware: str = "python", grace_s: float = 1.0) -> dict:
     from auvhil.report import finish
     from auvhil.supervisor import RunOptions, Supervisor
     from auvhil.validation import load_checked
 
     scn = load_checked(scenario)
     options = RunOptions(scenario=scn.path, out_dir=out, link=link, mode=mode, duration_s=duration_s, progress=False,
-                         firmware=firmware)
+                         firmware=firmware, grace_s=grace_s)
     outcome = Supervisor(options, scn.path, scn.goal_m, duration_s).run()
     summary = finish(scn, out, link=link, mode=mode, outcome=outcome, plots=False, quiet=True)
     if outcome.failure:
@@ -151,6 +162,10 @@ def main(argv: list[str] | None = None) -> int:
         if missing_tools() is None:
             runs["qemu"] = lambda: run_processes(args.scenario, "pty", "lockstep", qemu_s, root / "qemu",
                                                  firmware="qemu")
+        for firmware in ("python", "c", "qemu") if missing_tools() is None else ("python", "c"):
+            name = "pty-realtime" if firmware == "python" else f"{firmware}-realtime"
+            runs[name] = lambda firmware=firmware, name=name: run_processes(args.scenario, "pty", "realtime", full,
+                                                                            root / name, firmware=firmware)
         for name, run in runs.items():
             (root / name).mkdir()
             results[name] = run()
@@ -171,6 +186,11 @@ def main(argv: list[str] | None = None) -> int:
                                     "met": realtime_p99 is not None and realtime_p99 <= WIRE_TIME_MS + LATENCY_SLACK_MS},
         "bytes_per_cycle": {name: results[name].get("bytes_per_cycle") for name in ("pty", "realtime")}
         | {"capacity_at_115200": UART_BYTES_PER_CYCLE},
+        "board_clock_realtime": {
+            name: {"tick_lateness_ms": results[name]["tick_lateness_ms"], "latency_ms": results[name]["latency_ms"],
+                   "latency_p50_vs_stub": results[name]["latency_ms"]["p50"] / results["pty-realtime"]["latency_ms"]["p50"],
+                   "not_accepted": results[name]["not_accepted"], "reached_goal": results[name]["reached_goal"]}
+            for name in ("c-realtime", "qemu-realtime") if name in results},
     }
     text = json.dumps(results, indent=2)
     if args.json:

@@ -298,8 +298,7 @@ class BoardEmulator:
         time, as the host's first bytes start it with the stub); True once started."""
         for tick in self.firmware.serve():
             if not self.started and tick.cycle and self.firmware.handshake is not Handshake.NONE:
-                self.started = True
-                self.hal.clock_start_us = tick.board_time_us
+                self.started = True   # (_board_ticked sets the board clock's offset)
                 self._board_cycle0 = tick.cycles
                 self._host_rx_consumed = tick.rx_consumed
                 self._event("clock_started", "the board's first cycle after the host's handshake: simulated time 0")
@@ -389,9 +388,10 @@ class BoardEmulator:
 
     def next_event_us(self) -> int:
         """Realtime: when something is next due (a boundary, bytes reaching the board or the host)."""
-        if self.external:   # the board ticks itself: the samples' arrivals
+        if self.external:   # the board ticks itself: the samples' measurements and arrivals
             queues = (self.hal.imu, self.hal.poses, self.hal.obstacle_fixes)
-            due = [t for t in (q.next_arrival_us() for q in queues) if t is not None] or [self.now_us + CYCLE_US]
+            due = [self._next_imu_us, self._next_pose_us, self._next_obstacles_us]
+            due += [t for t in (q.next_arrival_us() for q in queues) if t is not None]
         else:
             due = [self.ticks * CYCLE_US]
         if self._arrivals:

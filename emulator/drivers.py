@@ -390,6 +390,7 @@ class BoardRealtimeDriver(_WallClockDriver):
                 return core.outcome()
             if not core.host_is_lost and now_us - core.host_heard_us >= self.grace_s * 1e6:
                 core.host_lost("host_silent", f"silent for {self.grace_s:g} s (the board read none of its bytes)")
+                self._lost_heard_us = core.host_heard_us   # a new host is one the board reads after this
             wait_ns = core.next_event_us() * 1000 - (self._clock_ns() - self._t0_ns)
             self._poll(min(max(wait_ns * 1e-9, 0.0), POLL_S))
 
@@ -408,7 +409,7 @@ class BoardRealtimeDriver(_WallClockDriver):
             return False
         now = self._clock_ns()
         if self._lost_ns is None:
-            self._lost_ns, self._lost_heard_us = now, core.host_heard_us
+            self._lost_ns = now
         if (now - self._lost_ns) * 1e-9 >= self.host_return_s:
             self.host_return_s = 0.0
             self._lost_ns = None

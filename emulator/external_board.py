@@ -22,9 +22,9 @@ driver's end for them), delivered at the simulated time the core would deliver t
 the emulator's, the board reads each host frame at the simulated time the stub would, and a run
 is deterministic.
 
-In realtime (`realtime=True`) the board ticks itself: `serve(now_us)` sends the samples that
-have arrived by now and takes what the board reported since, each tick's OUTPUT (whose pulses
-drive the plant at once) and, after every cycle's, COUNTERS; it returns the ticks as
+In realtime (`realtime=True`) the board ticks itself: `serve()` sends the samples that have
+arrived by the HAL's now and takes what the board reported since, each tick's OUTPUT (whose
+pulses drive the plant at once) and, after every cycle's, COUNTERS; it yields the ticks as
 `BoardTick`s, a cycle's with its lateness on the board's own 10 ms grid, which this class
 follows as the firmware keeps it (a cycle more than a period late restarts the grid there,
 BOARD-CLK-2). The RX_FRAME notices date the commands: the first OUTPUT whose rx_consumed
@@ -32,15 +32,15 @@ covers a command's end is the tick that read it.
 
 What the plant link does not carry, the records leave empty: the board's state estimate and
 STATE's flags go to the host only (the host's log has them), and why a host HELLO was refused.
-The board's counters come with every OUTPUT (COUNTERS), so the summary's reconciliation per
-direction works as with the stub.
+The board's counters come with every lockstep OUTPUT and every realtime cycle's (COUNTERS), so
+the summary's reconciliation per direction works as with the stub.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
@@ -142,9 +142,12 @@ class ExternalBoard:
             self._heard_s: float | None = None   # silent until the host speaks: the core's start grace
             # The board's own clock from the host's first byte (so that it speaks when a host is
             # there), COUNTERS after every cycle's OUTPUT.
-            link.plant_send("TICK", timeout_s=reply_s, board_time_us=0, rx_horizon=0,
-                            flags=plant_link.TICK_START_REALTIME | plant_link.TICK_AWAIT_HOST
-                            | plant_link.TICK_REPORT_COUNTERS)
+            try:
+                link.plant_send("TICK", timeout_s=reply_s, board_time_us=0, rx_horizon=0,
+                                flags=plant_link.TICK_START_REALTIME | plant_link.TICK_AWAIT_HOST
+                                | plant_link.TICK_REPORT_COUNTERS)
+            except (TimeoutError, BoardGoneError) as err:
+                raise BoardError(f"did not take the TICK that starts realtime: {err}") from None
             return
         # Power-on: one tick a cycle before simulated time 0 puts the board in lockstep (it reads
         # its host link from then on, and announces what arrives) and sets its cycle's phase, so
@@ -175,38 +178,43 @@ class ExternalBoard:
             raise BoardError(f"refused the TICK at board time {now_us} us (it answered {output.board_time_us} us)")
         self._apply(output, counters, now_us)
 
-    def serve(self) -> list[BoardTick]:
-        """Realtime: send the samples that have arrived by the HAL's now; take what the board
-        reported since the last call (its pulses drive the plant through the HAL at once)."""
+    def serve(self) -> Iterator[BoardTick]:
+        """Realtime: send the samples that have arrived by the HAL's now; then the ticks the
+        board reported since the last call, one by one, each yielded with this object's state
+        (mode, pulses, counters, the command in effect) as of that tick, so that a read holding
+        several ticks gives each its own (its pulses drive the plant through the HAL at once)."""
         link = self.link
-        self._send_samples(self.hal)
+        try:
+            self._send_samples(self.hal)
+        except TimeoutError as err:
+            raise BoardError(f"silent: {err}") from None
+        except BoardGoneError as err:
+            raise BoardError(f"gone: {err}") from None
         messages, link.plant_in = link.plant_in, []
         now_s = time.monotonic()
         if not messages:
             if self._heard_s is not None and now_s - self._heard_s > self.reply_s:
                 raise BoardError(f"silent: nothing on the plant link for {self.reply_s:g} s (a realtime board "
                                  "reports every cycle)")
-            return []
+            return
         self._heard_s = now_s
-        ticks = []
         for message in messages:
             name = message.NAME
             if name == "OUTPUT":
-                if self._pending is not None:
-                    ticks.append(self._reported(self._pending, None))
+                if self._pending is not None:   # the tick before was not a cycle: it is done
+                    yield self._reported(self._pending, None)
                 self._pending = message
                 self._apply_output(message)
             elif name == "COUNTERS":
                 if self._pending is None:
                     raise BoardError("sent COUNTERS without the OUTPUT of its cycle")
-                ticks.append(self._reported(self._pending, message))
+                yield self._reported(self._pending, message)
                 self._pending = None
             elif name == "RX_FRAME":
                 if message.msg_id == COMMAND_ID:
                     self._commands.append(message)
             elif name == "PLANT_HELLO":
                 raise BoardError("restarted (a second PLANT_HELLO): its state and counters are gone")
-        return ticks
 
     def _reported(self, output: Any, counters: Any) -> BoardTick:
         """A realtime tick: the commands its OUTPUT shows read, and for a cycle its counters, the

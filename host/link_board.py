@@ -187,6 +187,8 @@ class LinkBoard:
             raise BoardLostError(f"board: the link closed at the other end ({err})") from err
         except LinkError as err:
             raise BoardLostError(f"board: link failed ({err})") from err
+        finally:
+            self.session.not_listening(self._now())
 
     def _read_one(self, wait_s: float) -> bool:
         if isinstance(self.link, ByteLink):

@@ -228,6 +228,7 @@ class HostSession:
         self.now_us = 0
         self.want_armed = auto_arm
         self._lockstep = mode is TimeMode.LOCKSTEP
+        self._deaf_since_us: int | None = None   # realtime, serial: when the last read ended
         self._board_clock = Unwrapper(0)
         self._provisional_offset: float | None = None
         self._time_sync_t1: deque[int] = deque(maxlen=4)
@@ -282,16 +283,28 @@ class HostSession:
             self.port.mark_busy(self.now_us & U32)
 
     def listening(self, now_us: int) -> None:
-        """The host starts reading again at host time `now_us`, after computing: bytes that came
-        meanwhile waited unread, so the line's idle time (LINK-SER-3) counts from here. A board
+        """The host starts a read at host time `now_us`. The time since its last read ended, spent
+        computing, is not idle line (LINK-SER-3): bytes that came meanwhile waited unread. A board
         that writes a frame byte by byte (QEMU's USART, a USB-serial adapter's packets) otherwise
-        has the frame it was half through cut whenever a cycle computes for IDLE_FLUSH_US."""
+        has the frame it was half through cut whenever a cycle computes for IDLE_FLUSH_US; the
+        time spent listening, in this read and the ones before, still counts."""
+        self._skip_deaf_time(now_us)
+        self._deaf_since_us = None
+
+    def not_listening(self, now_us: int) -> None:
+        """The host's read ended at host time `now_us`: until the next, it does not listen."""
         if not self._lockstep and isinstance(self.port, SerialPort):   # lockstep: feed marks it
+            self._deaf_since_us = now_us
+
+    def _skip_deaf_time(self, now_us: int) -> None:
+        if self._deaf_since_us is not None:
             self._set_now(now_us)
-            self.port.mark_busy(self.now_us & U32)
+            self.port.pause(self._deaf_since_us & U32, self.now_us & U32)
+            self._deaf_since_us = self.now_us
 
     def poll(self, now_us: int) -> None:
         """The timers, at host time `now_us` (lockstep: only board time moves them)."""
+        self._skip_deaf_time(now_us)
         self._set_now(now_us)
         for received in self.port.poll(self.now_us & U32):
             self._handle(received, 0)

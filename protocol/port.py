@@ -116,6 +116,12 @@ class SerialPort:
         per call stopped early): the line was not idle, so the idle time restarts here."""
         self._last_rx_us = now_us
 
+    def pause(self, from_us: int, to_us: int) -> None:
+        """The receiver did not listen from `from_us` to `to_us` (a process computing between its
+        reads): that time is not idle line, so the idle time since the last byte moves on by it."""
+        if self._last_rx_us is not None:
+            self._last_rx_us = (self._last_rx_us + max(diff_u32(to_us, from_us), 0)) & 0xFFFF_FFFF
+
     def poll(self, now_us: int) -> list[Received]:
         if (self.decoder.pending and self._last_rx_us is not None
                 and diff_u32(now_us, self._last_rx_us) >= self.idle_flush_us):

@@ -93,7 +93,7 @@ def test_realtime_starts_with_one_tick_asking_for_the_host_and_the_counters_of_e
     (tick,) = link.sent
     assert tick.NAME == "TICK"
     assert tick.flags == plant_link.TICK_START_REALTIME | plant_link.TICK_AWAIT_HOST | plant_link.TICK_REPORT_COUNTERS
-    assert b.serve() == []   # a board waiting for its host is not silent
+    assert list(b.serve()) == []   # a board waiting for its host is not silent
 
 
 def test_the_boards_grid_is_followed_as_its_firmware_keeps_it():
@@ -106,7 +106,7 @@ def test_the_boards_grid_is_followed_as_its_firmware_keeps_it():
     link.report(B0 + 25_000, cycle=False)         # a tick for input: no COUNTERS
     link.report(B0 + 52_000)                      # due at 30 000: skips it and 40 000, 2000 us after 50 000
     link.report(B0 + 62_000)                      # on the new grid
-    ticks = b.serve()
+    ticks = list(b.serve())
     assert [(t.cycle, t.cycles, t.late_us, t.skipped) for t in ticks] == [
         (True, 0, 0, 0), (True, 1, 0, 0), (True, 2, 500, 0), (False, 0, 0, 0), (True, 5, 2000, 2), (True, 6, 0, 0)]
     assert [t.board_time_us for t in ticks] == [(B0 + d) & U32 for d in (0, 10_000, 20_500, 25_000, 52_000, 62_000)]
@@ -116,22 +116,22 @@ def test_a_cycles_counters_may_come_in_a_later_read():
     b, link = board()
     link.report(B0)
     link.plant_in.pop()                           # its COUNTERS not read yet
-    assert b.serve() == []
+    assert list(b.serve()) == []
     link.report(B0 + 10_000)                      # (the COUNTERS of B0 arrived first)
     link.plant_in.insert(0, plant_link.make("COUNTERS", **dict.fromkeys(
         plant_link.COUNTER_NAMES + ("tick_cycles_last", "tick_cycles_max", "stack_used"), 0)))
-    assert [(t.cycle, t.cycles) for t in b.serve()] == [(True, 0), (True, 1)]
+    assert [(t.cycle, t.cycles) for t in list(b.serve())] == [(True, 0), (True, 1)]
 
 
 def test_a_command_is_dated_by_the_first_tick_that_read_it():
     b, link = board()
     link.report(B0, mode=spec.Mode.ARMED)
-    b.serve()
+    list(b.serve())
     link.notice(rx_end=40, state_time_us=B0 + 10_000, host_cycle=7)
     link.report(B0 + 10_000, rx_consumed=30, mode=spec.Mode.ARMED)              # read up to 30: not it
     link.report(B0 + 11_200, cycle=False, rx_consumed=40, mode=spec.Mode.ARMED)  # read it
     link.report(B0 + 20_000, rx_consumed=40, mode=spec.Mode.ARMED, applied=1)
-    b.serve()
+    list(b.serve())
     assert (b.last_command.host_cycle, b.last_command.age_us) == (7, 1200)
     assert b.counters.cmds_applied == 1
 
@@ -141,16 +141,16 @@ def test_a_board_that_reports_nonsense_restarts_or_falls_silent_fails_the_run():
     link.plant_in.append(plant_link.make("COUNTERS", **dict.fromkeys(
         plant_link.COUNTER_NAMES + ("tick_cycles_last", "tick_cycles_max", "stack_used"), 0)))
     with pytest.raises(BoardError, match="COUNTERS without the OUTPUT"):
-        b.serve()
+        list(b.serve())
     b, link = board()
     link.plant_in.append(link.take("PLANT_HELLO"))
     with pytest.raises(BoardError, match="restarted"):
-        b.serve()
+        list(b.serve())
     b, link = board(reply_s=0.0)
     link.report(B0)
-    b.serve()
+    list(b.serve())
     with pytest.raises(BoardError, match="silent"):
-        b.serve()
+        list(b.serve())
 
 
 def core_with(link_script) -> tuple[BoardEmulator, ScriptedPlantLink]:
@@ -200,3 +200,81 @@ def test_the_world_starts_at_the_first_cycle_after_the_hosts_handshake_and_stamp
     # is stamped at or before s + the true offset, the board's clock then.
     assert diff_u32(true_offset & U32, core.hal.clock_start_us) == min(latency)
     assert all(diff_u32(m.meas_time_us, (at + true_offset) & U32) <= 0 for at, m in samples)
+
+
+def test_a_read_holding_several_ticks_gives_each_its_own_state():
+    """A late wake-up reads several ticks at once: each record has its own cycle's counters and
+    commands, and the start is the cycle that showed the handshake, not one before it."""
+    def script(link):
+        link.report(B0 - 10_000, handshake=0)
+        link.report(B0)
+        link.report(B0 + 10_000, mode=spec.Mode.ARMED, applied=1, rx_consumed=40)
+        link.report(B0 + 20_000, mode=spec.Mode.ARMED, applied=3, rx_consumed=120)
+
+    core, _ = core_with(script)
+    assert core.await_board()
+    ticks = [r for r in core.records if r["record"] == "tick"]
+    assert [r["board_time_us"] for r in ticks] == [B0 & U32, (B0 + 10_000) & U32, (B0 + 20_000) & U32]
+    assert [r["cmds_applied"] for r in ticks] == [0, 1, 2]
+    assert [r["counters"]["firmware"]["cmds_applied"] for r in ticks] == [0, 1, 3]
+    assert [r["mode"] for r in ticks] == ["DISARMED", "ARMED", "ARMED"]
+
+
+class ScriptedBoardOnAClock(ScriptedPlantLink):
+    """A board reporting a cycle every 10 ms of a fake clock, which `poll` moves on; the host's
+    bytes are read (rx_consumed grows) while `host_speaks(t_s)`; `gone_at_s`: the link closes."""
+
+    def __init__(self, host_speaks, gone_at_s: float | None = None) -> None:
+        super().__init__()
+        self.clock_ns = 0
+        self.host_speaks = host_speaks
+        self.gone_at_s = gone_at_s
+        self._next_ns = 0
+        self._consumed = 0
+
+    def poll(self, timeout_s: float = 0.0) -> None:
+        from emulator.board_process import BoardGoneError
+
+        until = self.clock_ns + int(timeout_s * 1e9)
+        if self.gone_at_s is not None and until >= self.gone_at_s * 1e9:
+            raise BoardGoneError("the plant link closed (end of file)")
+        if self._next_ns <= until:
+            self.clock_ns = max(self.clock_ns, self._next_ns)
+            if self.host_speaks(self.clock_ns * 1e-9):
+                self._consumed += 40
+            self.report(B0 + self._next_ns // 1000, rx_consumed=self._consumed)
+            self._next_ns += 10_000_000
+        else:
+            self.clock_ns = until
+
+
+def driven(link: ScriptedBoardOnAClock, **options):
+    from emulator.drivers import BoardRealtimeDriver
+    from emulator.external_board import BoardNotices
+
+    records: list = []
+    core = BoardEmulator(pool_world(), LinkKind.SERIAL, Mode.REALTIME, on_record=records.append,
+                         external_board=lambda hal, config: ExternalBoard(link, hal, config, realtime=True,
+                                                                         reply_s=0.5),
+                         firmware_name="scripted")
+    link.now = lambda: core.now_us
+    driver = BoardRealtimeDriver(core, BoardNotices(link), clock_ns=lambda: link.clock_ns, **options)
+    return driver.run(), records
+
+
+def test_the_realtime_driver_ends_the_run_when_the_board_has_read_nothing_of_the_host_for_the_grace():
+    outcome, records = driven(ScriptedBoardOnAClock(lambda t: t < 1.0), grace_s=0.3, start_grace_s=5.0)
+    assert (outcome.ok, outcome.reason) == (True, "host_left"), outcome
+    silent = next(r for r in records if r.get("event") == "host_silent")
+    assert 1.25e6 <= silent["sim_time_us"] <= 1.35e6
+    assert sum(r["record"] == "tick" for r in records) >= 125
+
+
+def test_the_realtime_driver_ends_the_run_naming_a_board_that_is_gone_or_a_host_that_never_came():
+    outcome, _ = driven(ScriptedBoardOnAClock(lambda t: True, gone_at_s=0.5), grace_s=0.3, start_grace_s=5.0)
+    assert (outcome.ok, outcome.side, outcome.reason) == (False, "board", "board_failed"), outcome
+    assert outcome.message == "board (scripted): gone: the plant link closed (end of file)"
+    link = ScriptedBoardOnAClock(lambda t: True)
+    link.poll = lambda timeout_s=0.0: setattr(link, "clock_ns", link.clock_ns + int(timeout_s * 1e9))  # a board
+    outcome, _ = driven(link, grace_s=0.3, start_grace_s=2.0)                                       # awaiting its host
+    assert (outcome.ok, outcome.reason) == (False, "host_never_connected"), outcome

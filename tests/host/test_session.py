@@ -535,23 +535,39 @@ def test_lockstep_a_frame_split_after_a_state_is_not_cut_by_the_idle_line_rule()
 def test_in_realtime_the_idle_line_counts_only_while_the_host_listens():
     """LINK-SER-3 drops a frame left unfinished for IDLE_FLUSH_US of idle line. A board that writes
     a frame byte by byte (QEMU's USART, a USB-serial adapter's packets) leaves the host half a
-    frame whenever a read lands inside one; the host then computes, and the rest waited in the
-    kernel meanwhile: the line was not idle. `listening` (the link calls it as each read begins)
-    restarts the idle time, so the frame is whole; a line that stays idle while the host listens
-    still drops it."""
+    frame whenever a read lands inside one; the host then computes, and the rest waits in the
+    kernel meanwhile: the line was not idle. The link says when each read ends and the next
+    begins (`not_listening`, `listening`), and only the time in reads counts: the frame is whole
+    after a long computation, and cut when the host has listened for the idle time in all, in one
+    read or over several."""
     idle = spec.LIMIT["IDLE_FLUSH_US"]
-    for listens, truncated in ((True, 0), (False, 1)):
+    frame = None
+
+    def fragment_then_rest(reads):
+        """The first 7 bytes at 10 ms, then reads of (listened, then deaf) microseconds, then the rest."""
+        nonlocal frame
         session, board = connected()
         frame = board.port.encode(make("HEARTBEAT", uptime_ms=5, mode=Mode.DISARMED))[0]
         received = session.counters_snapshot()["link"]["messages_rx"]
-        session.feed(frame[:7], 10 * MS, 0)
-        if listens:
-            session.listening(10 * MS + idle + 500)   # a cycle computed past the idle time
-        session.feed(frame[7:], 10 * MS + idle + 600, 0)
+        t = 10 * MS
+        session.listening(t)
+        session.feed(frame[:7], t, 0)
+        for listened, deaf in reads:
+            t += listened
+            session.poll(t)
+            session.not_listening(t)
+            t += deaf
+            session.listening(t)
+        session.feed(frame[7:], t, 0)
         link = session.counters_snapshot()["link"]
-        assert (link["truncated"], link["messages_rx"] - received) == (truncated, 1 - truncated)
+        return link["truncated"], link["messages_rx"] - received
+
+    assert fragment_then_rest([(0, idle + 500)]) == (0, 1)                  # computed past the idle time
+    assert fragment_then_rest([(idle // 2, idle), (idle // 3, idle)]) == (0, 1)   # listened 5/6 of it
+    assert fragment_then_rest([(idle * 3 // 4, idle), (idle * 3 // 4, 0)]) == (1, 0)  # 3/2 of it, in two reads
     session, board = connected()
-    session.feed(frame[:7], 20 * MS, 0)
+    session.not_listening(20 * MS)   # without the link's marks (a caller that never computes) ...
     session.listening(20 * MS)
-    session.poll(20 * MS + idle)   # listened for the idle time and nothing came
+    session.feed(frame[:7], 20 * MS, 0)
+    session.feed(frame[7:], 20 * MS + idle, 0)   # ... a gap of the idle time cuts the frame
     assert session.counters_snapshot()["link"]["truncated"] == 1

@@ -203,10 +203,8 @@ static void run_tick(board_t *b, uint32_t now_us)
     fw_tick(&b->fw, now_us);
     int32_t cost = diff_u32(plat_cycles(), start);
     /* A cost below zero is a cycle count that ran back (under QEMU SysTick periods a descheduled
-     * vCPU missed are raised as one interrupt): not a measurement, so not kept. */
-    if (cost < 0)
-        return;
-    b->tick_cycles_last = (uint32_t)cost;
+     * vCPU missed are raised as one interrupt): not a measurement. */
+    b->tick_cycles_last = cost < 0 ? 0u : (uint32_t)cost; /* 0: not measured */
     if (b->tick_cycles_last > b->tick_cycles_max)
         b->tick_cycles_max = b->tick_cycles_last;
 }
@@ -326,7 +324,7 @@ void board_step(board_t *b)
     if (b->mode == BOARD_STARTING) {
         int32_t waited = diff_u32(now, b->boot_us);
         if (b->wait_for_plant || b->await_host || waited < (int32_t)BOARD_REALTIME_GRACE_US) {
-            plat_wait(b->wait_for_plant ? 100000u : BOARD_REALTIME_GRACE_US - (uint32_t)waited);
+            plat_wait(b->wait_for_plant || b->await_host ? 100000u : BOARD_REALTIME_GRACE_US - (uint32_t)waited);
             return;
         }
         b->mode = BOARD_REALTIME;
