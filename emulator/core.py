@@ -393,7 +393,7 @@ class BoardEmulator:
             due = [self._next_imu_us, self._next_pose_us, self._next_obstacles_us]
             due += [t for t in (q.next_arrival_us() for q in queues) if t is not None]
         else:
-            due = [self.ticks * CYCLE_US]
+            due = [self._boundary_due_us() if self.mode is Mode.REALTIME else self.ticks * CYCLE_US]
         if self._arrivals:
             due.append(self._arrivals[0])
         if self.positioning_link is not None:
@@ -569,11 +569,9 @@ class BoardEmulator:
         self._integrate_to(t_end)
         if realtime and self.external:
             self._serve_board(t_end)
-        elif realtime and self.ticks * CYCLE_US <= t_end:
-            nominal = t_end - t_end % CYCLE_US
+        elif realtime and self._boundary_due_us() <= t_end:
             self._reset_if_due(t_end)
-            self._tick_firmware(t_end)
-            self._close_boundary(nominal, t_end)
+            self._tick_firmware(t_end)   # the cycle it runs is recorded
         elif positioning_arrived:
             self._tick_firmware(t_end)
 
@@ -619,9 +617,30 @@ class BoardEmulator:
             self._next_imu_us += self.imu.period_us
 
     def _tick_firmware(self, t_us: int) -> None:
+        fw = self.firmware
         self.hal.now_us = t_us
-        self.firmware.tick(self.hal.micros())
+        if self.mode is not Mode.REALTIME:
+            fw.tick(self.hal.micros())
+            self._after_tick()
+            return
+        due_us, booted, skipped = fw.next_cycle_us, fw.booted, fw.counters.cycles_skipped
+        fw.tick(self.hal.micros())
         self._after_tick()
+        if fw.next_cycle_us != due_us:
+            # Realtime: it ran a cycle, at a boundary or at input, on its own grid (which restarts
+            # after a skip, BOARD-CLK-2): recorded with its lateness after the boundary it is.
+            skipped = fw.counters.cycles_skipped - skipped
+            late_us = diff_u32(self.hal.micros(), due_us) - skipped * CYCLE_US if booted else 0
+            self._close_boundary((self.ticks + skipped) * CYCLE_US, t_us, late_us=late_us)
+
+    def _boundary_due_us(self) -> int:
+        """Realtime, the in-process firmware: simulated time of its next cycle boundary, on its own
+        grid (a driver on a nominal 10 ms grid of its own ticked between the firmware's
+        boundaries after a skip, and hid how late they were); before it boots, the nominal one."""
+        fw = self.firmware
+        if not fw.booted:
+            return self.ticks * CYCLE_US
+        return self.now_us + diff_u32(fw.next_cycle_us, self.hal.board_time(self.now_us))
 
     def _serve_board(self, t_us: int) -> None:
         """Realtime, an external board: the samples arrived by t leave, what it reported is applied."""

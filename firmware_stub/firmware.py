@@ -561,6 +561,11 @@ class Firmware:
     # ---------------------------------------------------------------- introspection
 
     @property
+    def booted(self) -> bool:
+        """Whether the first tick has booted it (its cycle's grid starts there)."""
+        return self._booted
+
+    @property
     def next_cycle_us(self) -> int:
         """Board time of the next cycle boundary: a realtime main loop sleeps until it or until
         input arrives (as the C board loop waits on fw.next_cycle_us), so its ticks follow the

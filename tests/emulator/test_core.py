@@ -226,6 +226,38 @@ def test_realtime_delivers_when_bytes_arrive_and_records_the_lateness():
     assert {s.board_time_us % CYCLE_US for s in host.states[-10:]} == {0, 300}  # STATE leaves when the tick is
 
 
+def test_after_a_stall_realtime_ticks_on_the_firmwares_own_grid_and_records_how_late_it_was():
+    """The emulator held off the CPU for 25 ms (a loaded machine): the firmware skips the two
+    boundaries it missed and restarts its grid at the late tick (BOARD-CLK-2). The driver then
+    wakes at the firmware's boundaries, not at a nominal grid of its own, where the cycles would
+    run 5 ms late with the records saying 0, or at whatever input came between."""
+    core = BoardEmulator(quiet_world(), LinkKind.SERIAL, Mode.REALTIME)
+    host = ScriptedHost(forces=constant((1.0,) * 8))
+    core.host_input(host.start(), 0)
+    core.advance(0)
+    answers: list = []   # (when, units): the host answers 7 ms after each STATE
+    now, stalled = 0, False
+    while now < 300_000:
+        wake = min([core.next_event_us()] + [t for t, _ in answers])
+        if not stalled and wake >= 50_000:
+            wake, stalled = 75_000, True
+        now = max(now, wake)
+        core.advance(now)
+        while answers and answers[0][0] <= now:
+            core.host_input(answers.pop(0)[1], now)
+            core.advance(now)
+        seen = len(host.states)
+        units = host.receive(core.take_output(now))
+        if len(host.states) > seen:
+            answers.append((host.states[-1].board_time_us + 7_000, units))
+    states = [s.board_time_us for s in host.states]
+    after = [t for t in states if t >= 75_000]
+    assert after[0] == 75_000 and all(b - a == CYCLE_US for a, b in zip(after, after[1:])), after[:6]
+    assert core.firmware.counters.cycles_skipped == 2
+    late = list(core.tick_lateness_us.values())
+    assert sorted(set(late)) == [0, 5_000] and late.count(5_000) == 1   # 75 ms: the 70 ms boundary, 5 ms late
+
+
 def test_a_board_reset_restarts_the_firmware_and_its_clock_while_the_world_goes_on():
     """[faults] board_reset_s: the firmware boots afresh at the boundary (outputs neutral, its
     clock from 0, its HELLO announced, no STATE: the lockstep clock waits for the host's new
