@@ -159,8 +159,14 @@ class BoardLink:
         return c.bad_crc + c.bad_length + c.unknown_id + c.wrong_version + c.truncated
 
     def plant_counters(self) -> dict[str, int]:
-        """The emulator's receiver of the plant link: frames from the board, rejections by reason."""
-        return dict(vars(self._plant_dec.counters))
+        """The emulator's receiver of the plant link: frames from the board, rejections by reason,
+        and the frames its sequence numbers show lost."""
+        return {**vars(self._plant_dec.counters), "seq_lost": self._plant_dec.seq.lost}
+
+    def plant_frames_lost(self) -> int:
+        """Board frames the plant link's sequence numbers show lost (a real serial line's errors;
+        a socket or QEMU's pty loses none)."""
+        return self._plant_dec.seq.lost
 
 
 @contextmanager

@@ -174,6 +174,7 @@ class ExternalBoard:
             raise BoardError(f"gone: {err}") from None
         if link.take_all("PLANT_HELLO"):
             raise BoardError("restarted (a second PLANT_HELLO): its state and counters are gone")
+        self._check_nothing_lost()
         if output.board_time_us != now_us:
             raise BoardError(f"refused the TICK at board time {now_us} us (it answered {output.board_time_us} us)")
         self._apply(output, counters, now_us)
@@ -191,6 +192,7 @@ class ExternalBoard:
         except BoardGoneError as err:
             raise BoardError(f"gone: {err}") from None
         messages, link.plant_in = link.plant_in, []
+        self._check_nothing_lost()
         now_s = time.monotonic()
         if not messages:
             if self._heard_s is not None and now_s - self._heard_s > self.reply_s:
@@ -215,6 +217,15 @@ class ExternalBoard:
                     self._commands.append(message)
             elif name == "PLANT_HELLO":
                 raise BoardError("restarted (a second PLANT_HELLO): its state and counters are gone")
+
+    def _check_nothing_lost(self) -> None:
+        """A board frame lost on the plant link (a real serial line's error) leaves a tick's
+        counters or a host frame's notice unmatched: the run cannot be followed past it."""
+        lost = self.link.plant_frames_lost()
+        if lost:
+            raise BoardError(f"lost {lost} frame(s) on the plant link (gaps in their sequence numbers): its ticks "
+                             "can no longer be followed; check the plant line (USART2, "
+                             f"{plant_link.PLANT_BAUD} baud)")
 
     def _reported(self, output: Any, counters: Any) -> BoardTick:
         """A realtime tick: the commands its OUTPUT shows read, and for a cycle its counters, the

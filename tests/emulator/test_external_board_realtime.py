@@ -33,6 +33,7 @@ class ScriptedPlantLink:
         self.sent: list = []       # what the emulator sent the board
         self.sent_at: list = []    # and when, by `now`
         self.now = lambda: 0
+        self.lost = 0              # frames the sequence numbers show lost
 
     def take(self, name: str, timeout_s: float = 0.0):
         assert name == "PLANT_HELLO"
@@ -46,6 +47,9 @@ class ScriptedPlantLink:
 
     def plant_counters(self) -> dict[str, int]:
         return {}
+
+    def plant_frames_lost(self) -> int:
+        return self.lost
 
     def report(self, board_us: int, *, cycle: bool = True, rx_consumed: int = 0, mode=spec.Mode.DISARMED,
                handshake: int = HANDSHAKE_OK, applied: int = 0, pwm: dict | None = None) -> None:
@@ -136,7 +140,7 @@ def test_a_command_is_dated_by_the_first_tick_that_read_it():
     assert b.counters.cmds_applied == 1
 
 
-def test_a_board_that_reports_nonsense_restarts_or_falls_silent_fails_the_run():
+def test_a_board_that_reports_nonsense_restarts_falls_silent_or_loses_a_frame_fails_the_run():
     b, link = board()
     link.plant_in.append(plant_link.make("COUNTERS", **dict.fromkeys(
         plant_link.COUNTER_NAMES + ("tick_cycles_last", "tick_cycles_max", "stack_used"), 0)))
@@ -150,6 +154,11 @@ def test_a_board_that_reports_nonsense_restarts_or_falls_silent_fails_the_run():
     link.report(B0)
     list(b.serve())
     with pytest.raises(BoardError, match="silent"):
+        list(b.serve())
+    b, link = board()
+    link.report(B0)
+    link.lost = 1
+    with pytest.raises(BoardError, match=r"lost 1 frame\(s\) on the plant link"):
         list(b.serve())
 
 
@@ -278,3 +287,20 @@ def test_the_realtime_driver_ends_the_run_naming_a_board_that_is_gone_or_a_host_
     link.poll = lambda timeout_s=0.0: setattr(link, "clock_ns", link.clock_ns + int(timeout_s * 1e9))  # a board
     outcome, _ = driven(link, grace_s=0.3, start_grace_s=2.0)                                       # awaiting its host
     assert (outcome.ok, outcome.reason) == (False, "host_never_connected"), outcome
+
+
+def test_the_plant_links_sequence_numbers_show_a_lost_board_frame():
+    import socket
+
+    from emulator.board_process import BoardLink
+
+    ours, board_end = socket.socketpair()
+    with ours, board_end:
+        link = BoardLink(ours.fileno(), "/dev/null")
+        encoder = plant_link.PlantEncoder()
+        frames = [encoder.encode(plant_link.make("OUTPUT", board_time_us=k, rx_consumed=0, mode=0, failsafe_reason=0,
+                                                 handshake=0, **NEUTRAL)) for k in range(3)]
+        board_end.sendall(frames[0] + frames[2])   # the middle one lost on the line
+        link.poll(1.0)
+        assert [m.board_time_us for m in link.plant_in] == [0, 2]
+        assert link.plant_frames_lost() == 1 and link.plant_counters()["seq_lost"] == 1

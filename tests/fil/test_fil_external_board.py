@@ -68,7 +68,7 @@ def test_the_pool_through_the_c_firmware_reaches_the_goal_within_the_python_stub
     final = run.emulator.footer["counters"]
     assert final["board"]["plant_rejects"] == 0 and final["plant_link"]["frames_ok"] > 3 * len(run.emulator.rows)
     assert {k: v for k, v in final["plant_link"].items() if k not in ("bytes_in", "frames_ok")} == dict.fromkeys(
-        ("bytes_discarded", "bad_crc", "bad_length", "unknown_id", "wrong_version", "truncated"), 0)
+        ("bytes_discarded", "bad_crc", "bad_length", "unknown_id", "wrong_version", "truncated", "seq_lost"), 0)
     # The host flew the board's estimate: STATE carried something other than the plant's truth.
     estimate = [r["x"][0:3] for r in run.host.rows if r["active"]][500]
     assert estimate not in [t["x"][0:3] for t in run.emulator.rows]
