@@ -619,14 +619,12 @@ class BoardEmulator:
     def _tick_firmware(self, t_us: int) -> None:
         fw = self.firmware
         self.hal.now_us = t_us
-        if self.mode is not Mode.REALTIME:
-            fw.tick(self.hal.micros())
-            self._after_tick()
-            return
-        due_us, booted, skipped = fw.next_cycle_us, fw.booted, fw.counters.cycles_skipped
+        realtime = self.mode is Mode.REALTIME   # (lockstep records at its boundaries)
+        if realtime:
+            due_us, booted, skipped = fw.next_cycle_us, fw.booted, fw.counters.cycles_skipped
         fw.tick(self.hal.micros())
         self._after_tick()
-        if fw.next_cycle_us != due_us:
+        if realtime and fw.next_cycle_us != due_us:
             # Realtime: it ran a cycle, at a boundary or at input, on its own grid (which restarts
             # after a skip, BOARD-CLK-2): recorded with its lateness after the boundary it is.
             skipped = fw.counters.cycles_skipped - skipped

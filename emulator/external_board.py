@@ -41,12 +41,13 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
 
 from emulator.board_process import BoardGoneError, BoardLink
-from firmware_stub import BoardConfig, Handshake
+from firmware_stub import BoardConfig, Handshake, next_cycle
 from protocol import plant_link, spec
 from protocol.clock import diff_u32
 from protocol.port import LinkCounters
@@ -158,7 +159,7 @@ class ExternalBoard:
 
     def tick(self, now_us: int) -> None:
         hal, link = self.hal, self.link
-        try:
+        with _as_board_errors(f" (after the TICK at board time {now_us} us)"):
             self._send_samples(hal)
             for notice in self._delivered(hal):
                 self._horizon = notice.rx_end
@@ -168,10 +169,6 @@ class ExternalBoard:
                             flags=plant_link.TICK_REPORT_COUNTERS)
             output = link.take("OUTPUT", self.reply_s)
             counters = link.take("COUNTERS", self.reply_s)
-        except TimeoutError as err:
-            raise BoardError(f"silent: {err} (after the TICK at board time {now_us} us)") from None
-        except BoardGoneError as err:
-            raise BoardError(f"gone: {err}") from None
         if link.take_all("PLANT_HELLO"):
             raise BoardError("restarted (a second PLANT_HELLO): its state and counters are gone")
         self._check_nothing_lost()
@@ -185,12 +182,8 @@ class ExternalBoard:
         (mode, pulses, counters, the command in effect) as of that tick, so that a read holding
         several ticks gives each its own (its pulses drive the plant through the HAL at once)."""
         link = self.link
-        try:
+        with _as_board_errors():
             self._send_samples(self.hal)
-        except TimeoutError as err:
-            raise BoardError(f"silent: {err}") from None
-        except BoardGoneError as err:
-            raise BoardError(f"gone: {err}") from None
         messages, link.plant_in = link.plant_in, []
         self._check_nothing_lost()
         now_s = time.monotonic()
@@ -230,31 +223,36 @@ class ExternalBoard:
     def _reported(self, output: Any, counters: Any) -> BoardTick:
         """A realtime tick: the commands its OUTPUT shows read, and for a cycle its counters, the
         command in effect and its place on the board's grid."""
-        read = [c for c in self._commands if _within(c.rx_end, output.rx_consumed)]
-        self._commands = self._commands[len(read):]
-        self._read += [(c, output.board_time_us) for c in read]
+        b = output.board_time_us
+        self._read += [(c, b) for c in self._take_read(output.rx_consumed)]
         if counters is None:
-            return BoardTick(output.board_time_us, output.rx_consumed, False)
+            return BoardTick(b, output.rx_consumed, False)
         applied_before = self.counters.cmds_applied
         self._apply_counters(counters)
-        if self.counters.cmds_applied != applied_before and self._read:
-            last, read_us = self._read[-1]   # commands are handled in order: the newest read is in effect
-            self.last_command = CommandSeen(last.host_cycle, last.state_time_us, read_us,
-                                            (read_us - last.state_time_us) & U32)
+        self._command_in_effect(applied_before, *(self._read[-1] if self._read else (None, 0)))
         self._read = []
+        if self._next_cycle_us is None:   # the first cycle: the grid's origin
+            self._next_cycle_us = (b + CYCLE_US) & U32
+            return BoardTick(b, output.rx_consumed, True)
+        due_us = self._next_cycle_us
+        self._next_cycle_us, skipped = next_cycle(due_us, b)
+        self._cycles += 1 + skipped
+        return BoardTick(b, output.rx_consumed, True, self._cycles, diff_u32(b, due_us) - skipped * CYCLE_US, skipped)
+
+    def _take_read(self, rx_consumed: int) -> list[Any]:
+        """The THRUSTER_CMD notices a firmware that has read `rx_consumed` host bytes has read."""
+        read = [c for c in self._commands if _within(c.rx_end, rx_consumed)]
+        self._commands = self._commands[len(read):]
+        return read
+
+    def _command_in_effect(self, applied_before: int, newest: Any, read_us: int) -> None:
+        """If the tick applied a command, the newest read is in effect (they are handled in
+        order); none is once the board is not armed."""
+        if self.counters.cmds_applied != applied_before and newest is not None:
+            self.last_command = CommandSeen(newest.host_cycle, newest.state_time_us, read_us,
+                                            (read_us - newest.state_time_us) & U32)
         if self.mode != spec.Mode.ARMED:
             self.last_command = None
-        b = output.board_time_us
-        late = skipped = 0
-        if self._next_cycle_us is not None:
-            late = diff_u32(b, self._next_cycle_us)
-            if late >= CYCLE_US:   # more than a period late: the firmware skips and restarts its grid here
-                skipped = (late - CYCLE_US) // CYCLE_US + 1
-                late -= skipped * CYCLE_US
-                self._next_cycle_us = b
-            self._cycles += 1 + skipped
-        self._next_cycle_us = ((b if self._next_cycle_us is None else self._next_cycle_us) + CYCLE_US) & U32
-        return BoardTick(b, output.rx_consumed, True, self._cycles, late, skipped)
 
     def link_counters(self) -> LinkCounters:
         return self._link
@@ -293,14 +291,8 @@ class ExternalBoard:
         applied_before = self.counters.cmds_applied
         self._apply_counters(counters)
         self._apply_output(output)
-        read = [c for c in self._commands if _within(c.rx_end, output.rx_consumed)]
-        self._commands = self._commands[len(read):]
-        if self.counters.cmds_applied != applied_before and read:
-            last = read[-1]  # commands are handled in order: the newest read is in effect
-            self.last_command = CommandSeen(last.host_cycle, last.state_time_us, now_us,
-                                            (now_us - last.state_time_us) & U32)
-        if self.mode != spec.Mode.ARMED:
-            self.last_command = None
+        read = self._take_read(output.rx_consumed)
+        self._command_in_effect(applied_before, read[-1] if read else None, now_us)
 
     def _apply_counters(self, counters: Any) -> None:
         for name in FIRMWARE_COUNTERS:
@@ -317,6 +309,17 @@ class ExternalBoard:
         if pulses != self.pwm_us:
             self.pwm_us = pulses
             self.hal.pwm_write(pulses)
+
+
+@contextmanager
+def _as_board_errors(after: str = "") -> Iterator[None]:
+    """The plant link's failures as the board's: silent (a wait ran out) or gone (it closed)."""
+    try:
+        yield
+    except TimeoutError as err:
+        raise BoardError(f"silent: {err}{after}") from None
+    except BoardGoneError as err:
+        raise BoardError(f"gone: {err}") from None
 
 
 def _within(rx_end: int, consumed: int) -> bool:

@@ -15,7 +15,7 @@ Imports only the standard library, protocol/ and itself (tests/firmware_stub hol
 """
 
 from firmware_stub.config import BoardConfig, EstimatorConfig, FIRMWARE_VERSION, config_errors
-from firmware_stub.firmware import AppliedCommand, Firmware, FirmwareCounters, Handshake
+from firmware_stub.firmware import AppliedCommand, Firmware, FirmwareCounters, Handshake, next_cycle
 from firmware_stub.hal import Hal, PositioningSource
 from firmware_stub.positioning import HalSamples, MavlinkPositioning, PositioningCounters
 from firmware_stub.sensors import ImuSample, ObstacleFix, PoseFix
@@ -23,5 +23,5 @@ from firmware_stub.sensors import ImuSample, ObstacleFix, PoseFix
 __all__ = [
     "AppliedCommand", "BoardConfig", "EstimatorConfig", "FIRMWARE_VERSION", "Firmware", "FirmwareCounters",
     "Hal", "HalSamples", "Handshake", "ImuSample", "MavlinkPositioning", "ObstacleFix", "PoseFix",
-    "PositioningCounters", "PositioningSource", "config_errors",
+    "PositioningCounters", "PositioningSource", "config_errors", "next_cycle",
 ]

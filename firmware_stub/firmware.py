@@ -54,6 +54,17 @@ _OBSTACLE_FIELDS = {f.name: f for f in spec.BY_NAME["OBSTACLE"].fields}
 _STATE_FIELDS = spec.BY_NAME["STATE"].fields[3:]  # x .. r, the scaled fields
 
 
+def next_cycle(due_us: int, now_us: int) -> tuple[int, int]:
+    """A cycle run at board time `now_us` for the boundary due at `due_us`: the next boundary and
+    how many the cycle skipped. More than a whole cycle late, the missed boundaries are skipped
+    and the grid restarts at `now_us` (BOARD-CLK-2; fw.c's cycle() is the same rule)."""
+    next_us = (due_us + CYCLE_US) & U32
+    late_us = diff_u32(now_us, next_us)
+    if late_us >= 0:
+        return (now_us + CYCLE_US) & U32, late_us // CYCLE_US + 1
+    return next_us, 0
+
+
 class Handshake(enum.Enum):
     NONE = "none"  # no HELLO yet, or the host's heartbeat timed out
     OK = "ok"  # a compatible host HELLO
@@ -415,11 +426,8 @@ class Firmware:
     # ---------------------------------------------------------------- the cycle
 
     def _cycle(self, now_us: int) -> None:
-        self._next_cycle_us = (self._next_cycle_us + CYCLE_US) & U32
-        late_us = diff_u32(now_us, self._next_cycle_us)
-        if late_us >= 0:  # more than a whole cycle late: skip the missed boundaries
-            self.counters.cycles_skipped += late_us // CYCLE_US + 1
-            self._next_cycle_us = (now_us + CYCLE_US) & U32
+        self._next_cycle_us, skipped = next_cycle(self._next_cycle_us, now_us)
+        self.counters.cycles_skipped += skipped
         self.estimate = self._estimator.estimate(now_us)
         if self.handshake is Handshake.OK:  # BOARD-HS-1: nothing but HELLO and replies before
             self._send(self._state_message(now_us))
