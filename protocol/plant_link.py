@@ -37,8 +37,8 @@ from protocol.sequence import SeqCounter
 
 PLANT_LINK_VERSION = 2
 """Version byte of every plant-link frame; changes with any change of this table or of what its
-messages mean (2: in realtime the board also sends RX_FRAME, OUTPUT after every tick that read
-host bytes, and COUNTERS after every cycle when the first TICK asks)."""
+messages mean (2: in realtime the board also sends RX_FRAME, OUTPUT after every tick that finished
+a host frame, and COUNTERS after every cycle when the first TICK asks)."""
 
 PLANT = "plant"
 BOARD = spec.BOARD
@@ -132,8 +132,8 @@ MESSAGES: tuple[spec.Message, ...] = (
     spec.Message(
         0x48, "OUTPUT", (BOARD,),
         "The eight pulse widths after a tick, with the board's mode (after every TICK in lockstep; "
-        "in realtime after every tick that ran a cycle, read host bytes, or changed the pulses or "
-        "the mode).",
+        "in realtime after every tick that ran a cycle, finished a host frame (decoded or refused), "
+        "or changed the pulses or the mode).",
         (
             _f("board_time_us", "u32", "us", "Board time of the tick"),
             _f("rx_consumed", "u32", "B", "Host-link bytes the firmware has read since boot"),

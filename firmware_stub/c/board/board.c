@@ -311,6 +311,14 @@ void board_init(board_t *b, bool wait_for_plant)
     b->last_output_mode = b->fw.mode;
 }
 
+/* Host frames the firmware's receiver has finished: decoded, or refused (LINK_STATUS). */
+static uint32_t frames_finished(const fw_t *fw)
+{
+    fw_link_counters_t l;
+    fw_link_counters(fw, &l);
+    return l.messages_rx + l.bad_crc + l.bad_length + l.unknown_id + l.wrong_version + l.truncated;
+}
+
 void board_step(board_t *b)
 {
     bool input = pump_plant(b);
@@ -334,13 +342,15 @@ void board_step(board_t *b)
         return;
     }
     /* realtime: at every cycle boundary and whenever input arrives (BOARD-CLK-2); OUTPUT after a
-     * tick that ran a cycle, read host bytes (its rx_consumed dates the frames read) or changed
-     * the pins, and the counters after a cycle's when the plant asked */
-    uint32_t boundary = b->fw.next_cycle_us, consumed = b->host_rx_consumed;
+     * tick that ran a cycle, finished a host frame (its rx_consumed dates the frames read) or
+     * changed the pins, and the counters after a cycle's when the plant asked. Not after every
+     * tick that read host bytes: under QEMU a frame's bytes come one by one, each waking the
+     * loop, and every byte the image writes is a system call of QEMU's */
+    uint32_t boundary = b->fw.next_cycle_us, finished = frames_finished(&b->fw);
     if (input || !b->fw.booted || diff_u32(now, boundary) >= 0) {
         run_tick(b, now);
         bool cycled = b->fw.next_cycle_us != boundary;
-        if (cycled || b->host_rx_consumed != consumed || b->fw.mode != b->last_output_mode ||
+        if (cycled || frames_finished(&b->fw) != finished || b->fw.mode != b->last_output_mode ||
             memcmp(b->fw.pwm_us, b->last_output_pwm, sizeof b->last_output_pwm) != 0)
             send_output(b);
         if (cycled && b->cycle_counters)

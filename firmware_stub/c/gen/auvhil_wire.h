@@ -494,7 +494,7 @@ void pl_obstacle_fix_decode(const uint8_t *payload, pl_obstacle_fix_t *m);
 #define PL_SCALE_OBSTACLE_FIX_VZ 1e-06
 #define PL_INV_SCALE_OBSTACLE_FIX_VZ 1000000.0
 
-/* 0x48 OUTPUT: The eight pulse widths after a tick, with the board's mode (after every TICK in lockstep; in realtime after every tick that ran a cycle, read host bytes, or changed the pulses or the mode). */
+/* 0x48 OUTPUT: The eight pulse widths after a tick, with the board's mode (after every TICK in lockstep; in realtime after every tick that ran a cycle, finished a host frame (decoded or refused), or changed the pulses or the mode). */
 typedef struct {
     uint32_t board_time_us; /* us */
     uint32_t rx_consumed; /* B */
