@@ -263,6 +263,18 @@ size_t serial_encode_frame(uint8_t version, uint8_t id, uint8_t seq, const uint8
 
 /* ------------------------------------------------------------------ the port */
 
+#ifdef FW_EMULATOR
+/* The idle-line time of the QEMU image (docs/FIRMWARE.md, "Bytes under QEMU"): QEMU's USART
+ * is not paced by a baud clock; it hands the image one byte at a time as its threads are
+ * scheduled, and on this 2-core machine it held bytes inside a frame 2 ms or more apart 40-60
+ * times in 4 s of the pool in realtime, up to 15 ms (the image instrumented, load about 1).
+ * With 2 ms, 3-10 % of host frames were dropped; with 20 ms none of 448. A real UART never
+ * pauses inside a frame its sender wrote at once: the board image keeps 2 ms. */
+#define FW_IDLE_FLUSH_US (AP_IDLE_FLUSH_US * 10u)
+#else
+#define FW_IDLE_FLUSH_US AP_IDLE_FLUSH_US
+#endif
+
 void fw_port_init(fw_port_t *port, fw_link_kind_t kind, uint8_t node)
 {
     memset(port, 0, sizeof *port);
@@ -278,7 +290,7 @@ void fw_port_poll(fw_port_t *port, uint32_t now_us, fw_on_message_fn cb, void *c
     if (port->kind == FW_LINK_SERIAL) {
         /* SerialPort.poll: the idle-line rule (LINK-SER-3) */
         if (port->u.serial.dec.n && port->u.serial.has_last_rx &&
-            diff_u32(now_us, port->u.serial.last_rx_us) >= (int32_t)AP_IDLE_FLUSH_US)
+            diff_u32(now_us, port->u.serial.last_rx_us) >= (int32_t)FW_IDLE_FLUSH_US)
             serial_decoder_flush(&port->u.serial.dec, cb, ctx);
         return;
     }

@@ -5,11 +5,11 @@ rules skipped are the ones no host link can reach (the same as for the stub's bo
 every other passes; a failure on a loaded machine is re-run alone (test_conformance_cli.py says
 why): once for the host build, up to three times under QEMU.
 
-Under QEMU a host frame's bytes reach the image as QEMU's threads are scheduled: on a loaded
-machine a frame is now and then held up inside past the board's 2 ms idle-line time and dropped
-as truncated (LINK-SER-3), 1-6 of 720 at a load of 1.3-1.5, so a rule or two of a whole run may
-fail once, and LINK-SEQ-2, which counts 1-2 s of commands exactly, is skipped with that reason
-(docs/FIRMWARE.md, "Under QEMU, what it lacks"; docs/CONFORMANCE.md, "The C firmware")."""
+Under QEMU a host frame's bytes reach the image as QEMU's threads are scheduled, up to 15 ms
+apart, so the QEMU build ends a partial frame after 20 ms of silence instead of the protocol's
+2 ms (LINK-SER-3), which this suite cannot judge there: the rule is judged on the host build, and
+tests/firmware_c/test_c_stm32.py checks the QEMU build's 20 ms (docs/FIRMWARE.md, "Bytes under
+QEMU"; docs/CONFORMANCE.md, "The C firmware")."""
 
 from __future__ import annotations
 
@@ -28,9 +28,8 @@ SKIPPED_ON_A_SERIAL_LINK = {i for i in BOARD_IDS if i.startswith("LINK-CAN-")} |
 
 
 QEMU_NOT_HONOURED = {
-    "LINK-SEQ-2": "under QEMU a host frame's bytes arrive as QEMU's threads are scheduled: on a loaded host a few "
-                  "in a thousand frames are held up inside past the 2 ms idle-line time and dropped (LINK-SER-3), "
-                  "and this rule counts 1-2 s of commands at 100 Hz exactly (judged on the host build)"}
+    "LINK-SER-3": "the QEMU build's idle-line time is 20 ms, not 2 ms: QEMU hands a frame's bytes over as its "
+                  "threads are scheduled (judged on the host build; the QEMU build's 20 ms in test_c_stm32.py)"}
 
 
 def passes_every_rule_a_serial_link_can_reach(tmp_path, firmware: str, failing_first: int, reruns: int = 1,

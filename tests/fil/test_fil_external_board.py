@@ -158,9 +158,11 @@ def test_a_stretch_in_realtime_through_the_stm32_image_under_qemu_runs_on_the_im
     plant link's samples in late and the board fails safe (STATE_INVALID: IMU older than 50 ms)
     and re-arms, or the host gives up re-arming; the whole pool through QEMU in realtime is
     bench.fil's qemu-realtime, and docs/FIRMWARE.md gives its figures. QEMU hands
-    a host frame to the firmware as its threads are scheduled, and a frame held up past
-    IDLE_FLUSH_US is dropped as truncated (docs/FIRMWARE.md, "Bytes under QEMU"): what is not
-    accepted must be that, and at most one in ten (2-5 in a hundred measured)."""
+    a frame over a byte at a time as its threads are scheduled (docs/FIRMWARE.md, "Bytes under
+    QEMU"): the image waits 20 ms for the rest of a host frame, so the board takes every host
+    frame (two held up longer are let pass, for a loaded machine); the host keeps the protocol's
+    2 ms, so what it does not accept of the image's must be truncated, at most one in ten (10 of
+    2201 measured over the whole pool)."""
     make("fw-stm32")
     run = fil_run(tmp_path, firmware="qemu", mode="realtime", grace_s=0.5, duration_s=2.0)
     s, rows = run.summary, run.emulator.rows
@@ -173,7 +175,7 @@ def test_a_stretch_in_realtime_through_the_stm32_image_under_qemu_runs_on_the_im
         rejected = {k: v for k, v in frames["rejected"].items() if v}
         assert set(rejected) <= {"truncated"}, (direction, rejected)
         lost = frames["in_flight_at_end"] - frames["in_flight_bound"]   # not accepted, and not in flight either
-        assert lost <= 0.1 * frames["sent"], (direction, frames)
+        assert lost <= (2 if direction == "host_to_board" else 0.1 * frames["sent"]), (direction, frames)
     firmware = run.emulator.footer["counters"]["firmware"]
     assert firmware["sensor_rejects"] == 0 and firmware["imu_samples"] >= 0.9 * len(rows)
     assert 0 < run.emulator.footer["counters"]["board"]["tick_cycles_max"] < 1 << 31

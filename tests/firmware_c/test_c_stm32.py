@@ -24,8 +24,8 @@ from emulator.board_process import missing_tools, qemu_board
 from test_c_program import check_session, fly, fly_realtime, replay_through_the_stub
 
 from protocol import plant_link
-from protocol.codec import CODECS_BY_NAME
-from protocol.framing import StreamDecoder
+from protocol.codec import CODECS_BY_NAME, make
+from protocol.framing import StreamDecoder, encode_frame
 
 STM32 = ROOT / "build" / "fw" / "stm32"
 IMAGE = STM32 / "auvhil_fw_qemu.elf"
@@ -105,3 +105,26 @@ def test_in_realtime_the_board_clock_keeps_wall_time_when_qemu_is_held_up_and_ev
                 held += 1
         rate = ((last.board_time_us - first.board_time_us) & U32) / 1e6 / (t_last - t_first)
         assert held == 4 and abs(rate - 1) < 0.01, f"{rate:.4f} board us per wall us"
+
+
+def test_the_qemu_images_idle_line_is_20_ms_not_the_protocols_2_ms(images):
+    """FW_EMULATOR's idle-line time (fw_link.c; docs/FIRMWARE.md, "Bytes under QEMU"): QEMU hands
+    the image a frame's bytes as its threads are scheduled, up to 15 ms apart measured, so its
+    receiver ends a partial frame after 20 ms of silence. A TIME_SYNC_REQ whose halves come 5 ms
+    apart is answered; 80 ms apart it is dropped, and the whole one after it is answered."""
+    with qemu_board(IMAGE) as link:
+        link.take("PLANT_HELLO")
+        link.plant_send("TICK", board_time_us=0, rx_horizon=0, flags=plant_link.TICK_START_REALTIME)
+        link.take("OUTPUT", timeout_s=5)
+        for seq, (t1, pause_s) in enumerate(((1, 0.005), (2, 0.08), (3, None))):
+            frame = encode_frame(make("TIME_SYNC_REQ", t1_host_us=t1), seq)
+            link.host_write(frame if pause_s is None else frame[:8])
+            if pause_s is not None:
+                time.sleep(pause_s)
+                link.host_write(frame[8:])
+            end = time.monotonic() + 0.1
+            while time.monotonic() < end:
+                link.poll(0.01)
+        answered = [r.message.t1_host_us for r in StreamDecoder().feed(bytes(link.host_rx))
+                    if r.message.NAME == "TIME_SYNC_RESP"]
+        assert answered == [1, 3], answered
