@@ -36,7 +36,8 @@ Reported, with the targets (benchmark targets, not tests):
     115200 baud;
   - realtime on the board's own clock: the board's cycle lateness p50/p99 (its own grid) and the
     STATE -> command latency of each board against the stub's, frames lost each way (neither
-    accepted, damaged by a line model nor possibly in flight at the end).
+    accepted, damaged by a line model nor possibly in flight at the end) and rejected by the
+    receiver (truncated, bad CRC...).
 
 Quick by default (6 s of simulated time per lockstep run, 4 s in realtime; --full flies the
 whole scenario). The machine is shared while others work: every figure of one run was measured in
@@ -86,6 +87,7 @@ def _figures(summary: dict, out: Path, flight_wall_s: float) -> dict:
         else None,
         "lost": {d: max(summary["frames"][d]["in_flight_at_end"] - summary["frames"][d]["in_flight_bound"], 0)
                  for d in ("host_to_board", "board_to_host")},   # neither accepted, damaged nor in flight
+        "rejected": {d: summary["frames"][d]["rejected_total"] for d in ("host_to_board", "board_to_host")},
         "reconciled": summary["reconciled"], "passed": summary["passed"], "failed_monitors": summary["failed_monitors"],
     }
     transport = (host.footer or {}).get("counters", {}).get("transport", {})
@@ -190,7 +192,8 @@ def main(argv: list[str] | None = None) -> int:
         "board_clock_realtime": {
             name: {"tick_lateness_ms": results[name]["tick_lateness_ms"], "latency_ms": results[name]["latency_ms"],
                    "latency_p50_vs_stub": results[name]["latency_ms"]["p50"] / results["pty-realtime"]["latency_ms"]["p50"],
-                   "lost": results[name]["lost"], "reconciled": results[name]["reconciled"],
+                   "lost": results[name]["lost"], "rejected": results[name]["rejected"],
+                   "reconciled": results[name]["reconciled"],
                    "reached_goal": results[name]["reached_goal"]}
             for name in ("c-realtime", "qemu-realtime") if name in results},
     }
