@@ -61,12 +61,17 @@ def provenance(**extra: Any) -> dict[str, Any]:
     return {"software": software(), "git": git_state(), **extra}
 
 
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)   # read once, at import (os.umask can only be read by setting it)
+
+
 def write_atomically(path: str | Path, text: str) -> None:
     """Write `text` to `path` through a temporary file in the same directory and a rename, so a
     reader polling for the file sees nothing or all of it (the emulator's link file)."""
     target = Path(path)
     fd, temp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)   # as open() would make it: mkstemp's is 0600
         with os.fdopen(fd, "w") as f:
             f.write(text)
         os.replace(temp, target)

@@ -16,13 +16,13 @@ in the same run.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
 from bench.machine import machine_info
+from bench.output import json_out, write_json
 from transport.capture import CaptureWriter, Direction
 from transport.link import Frame
 
@@ -95,16 +95,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cycles", type=int, default=2000, help="cycles of traffic per recorder measurement")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--duration", type=float, default=3.0, help="simulated seconds of each pool run")
-    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--json", type=json_out, default=None)
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="auvhil-bench-capture-") as tmp:
         result = {"machine": machine_info(), "recorder": recorder_costs(args.cycles, args.repeats, Path(tmp)),
                   "pool_run": run_costs(args.repeats, args.duration, Path(tmp))}
     result["machine_after"] = {"load_average_1min": machine_info()["load_average_1min"]}
-    text = json.dumps(result, indent=2)
-    if args.json:
-        args.json.write_text(text + "\n")
-    print(text)
+    print(write_json(args.json, result))
     return 0
 
 

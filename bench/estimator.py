@@ -14,17 +14,17 @@ docs/FIRMWARE.md quotes its table.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import random
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
+from bench.output import json_out, write_json
 from firmware_stub import EstimatorConfig, ImuSample, PoseFix
 from firmware_stub.estimator import Estimate, Estimator, wrap_pi
 
 U32 = 0xFFFF_FFFF
 TICK_US = 10_000
+SETTLE_US = 3_000_000  # the error is taken after this: the filter has converged from its start
 Trajectory = Callable[[float], tuple[float, float, float]]
 
 POSITIONING = {
@@ -80,9 +80,9 @@ def drive(estimator: Estimator, truth: Trajectory, yaw: Callable[[float], float]
 
 def errors(config: EstimatorConfig, truth: Trajectory, period_us: int, noise_m: float, latency_us: int,
            duration_s: float) -> dict[str, float]:
-    """RMS position and velocity error after a 3 s settling time."""
+    """RMS position and velocity error after the settling time."""
     out = list(drive(Estimator(config), truth, lambda t: 0.0, duration_s=duration_s, fix_period_us=period_us,
-                     noise_m=noise_m, latency_us=latency_us))[300:]
+                     noise_m=noise_m, latency_us=latency_us))[SETTLE_US // TICK_US:]
     pos = math.sqrt(sum(math.dist((e.x, e.y, e.z), p) ** 2 for _, e, p, _ in out) / len(out))
     vel = math.sqrt(sum(math.dist((e.u, e.v, e.w), v) ** 2 for _, e, _, v in out) / len(out))
     return {"position_rms_mm": round(pos * 1000, 2), "velocity_rms_cm_s": round(vel * 100, 2)}
@@ -90,11 +90,13 @@ def errors(config: EstimatorConfig, truth: Trajectory, period_us: int, noise_m: 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.estimator", description=__doc__.split("\n")[0])
-    parser.add_argument("--json", type=Path, help="write the results here")
+    parser.add_argument("--json", type=json_out, help="write the results here")
     parser.add_argument("--duration", type=float, default=24.0, help="seconds of motion per case (default 24)")
     parser.add_argument("--jerk-noise", type=float, nargs="+", default=[0.1, 0.3, 1.0],
                         help="jerk_noise values to compare (the default config's is 0.3)")
     args = parser.parse_args(argv)
+    if not args.duration * 1e6 > SETTLE_US + TICK_US:
+        parser.error(f"--duration {args.duration:g}: must be longer than the {SETTLE_US / 1e6:g} s settling time")
     results = []
     for jerk in args.jerk_noise:
         for system, (period, noise, latency) in POSITIONING.items():
@@ -105,8 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                 results.append(row)
                 print(f"jerk {jerk:<4} {system:<30} {motion:<20} position {row['position_rms_mm']:6.2f} mm  "
                       f"velocity {row['velocity_rms_cm_s']:6.2f} cm/s")
-    if args.json:
-        args.json.write_text(json.dumps({"duration_s": args.duration, "results": results}, indent=1) + "\n")
+    write_json(args.json, {"duration_s": args.duration, "results": results})
     return 0
 
 

@@ -54,6 +54,7 @@ import tempfile
 from pathlib import Path
 
 from bench.machine import machine_info
+from bench.output import json_out, write_json
 from emulator.board_process import missing_tools
 from protocol import spec
 from protocol.framing import frame_size
@@ -139,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--qemu-duration", type=float, default=3.0,
                         help="simulated seconds of the run through QEMU (default 3)")
     parser.add_argument("--full", action="store_true", help="fly the whole scenario in every run")
-    parser.add_argument("--json", type=Path, metavar="OUT")
+    parser.add_argument("--json", type=json_out, metavar="OUT")
     args = parser.parse_args(argv)
     from auvhil.validation import load_checked
 
@@ -197,11 +198,7 @@ def main(argv: list[str] | None = None) -> int:
                    "reached_goal": results[name]["reached_goal"]}
             for name in ("c-realtime", "qemu-realtime") if name in results},
     }
-    text = json.dumps(results, indent=2)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
-    print(text)
+    print(write_json(args.json, results))
     return 0
 
 

@@ -26,7 +26,6 @@ PC times are of a shared machine: quote medians and the C / Python ratio.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
@@ -37,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.fw_board import LockstepHost, replay_stub
+from bench.output import json_out, write_json
 from emulator.board_process import missing_tools, posix_board, qemu_board
 from protocol import handshake, plant_link, spec
 from protocol.codec import make
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.fw_cycles", description=__doc__.split("\n")[0])
     parser.add_argument("--cycles", type=int, default=300)
     parser.add_argument("--shifts", default="3,5", help="icount shifts to run (comma-separated)")
-    parser.add_argument("--json", type=Path)
+    parser.add_argument("--json", type=json_out)
     args = parser.parse_args(argv)
     why = missing_tools()
     if why:
@@ -157,9 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: " + "; ".join(f"{k} {v['p50']:.1f}/{v['p99']:.1f}/{v['max']:.1f}"
                                       for k, v in result[name].items()) + " (p50/p99/max)")
     print("python / C host build, p50: " + ", ".join(f"{k} {v:.0f}x" for k, v in ratio.items()))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(args.json, result)
     return 0
 
 

@@ -26,6 +26,7 @@ import numpy as np
 
 from bench.foxglove_client import LiveClient
 from bench.machine import machine_info
+from bench.output import json_out, write_json
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -114,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.live", description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=5.0, help="seconds of each run (default 5)")
     parser.add_argument("--repeats", type=int, default=2, help="runs of each kind, interleaved (default 2)")
-    parser.add_argument("--json", type=Path, metavar="OUT")
+    parser.add_argument("--json", type=json_out, metavar="OUT")
     args = parser.parse_args(argv)
     results: dict = {"machine": machine_info(), "scenario": "pool", "link": "pty",
                      "config": {"duration_s": args.duration, "repeats": args.repeats}}
@@ -134,11 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     results["load_average_1min_after"] = machine_info()["load_average_1min"]
     results["note"] = ("measured on whatever machine ran this; on a shared one the wall-clock p99s hold other "
                        "processes' turns: compare the pairs of the same repeat, and the CPU p99s")
-    text = json.dumps(results, indent=2)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
-    print(text)
+    print(write_json(args.json, results))
     return 0
 
 

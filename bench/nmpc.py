@@ -34,7 +34,6 @@ import argparse
 import contextlib
 import dataclasses
 import io
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -45,6 +44,7 @@ import numpy as np
 from auvhil.host_flight import flight_with
 from auvhil.inprocess import InProcessRun, run_in_process
 from bench.machine import machine_info
+from bench.output import json_out, write_json
 from host.compiled import GCC_FLAGS, build_cached, link_flags
 from host.control_output import ControllerOutput
 from host.controller_config import ControllerConfig, controller_config_from_scenario
@@ -354,7 +354,7 @@ def call_costs(params, period_s: float, repeats: int = 2000) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.nmpc", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="pool")
-    ap.add_argument("--json", default=None, help="write the results here")
+    ap.add_argument("--json", type=json_out, default=None, help="write the results here")
     ap.add_argument("--duration", type=float, default=None, help="simulated seconds of our runs (default: scenario)")
     ap.add_argument("--reference-duration", type=float, default=None,
                     help="simulated seconds of IPOPT and do-mpc (default: same as --duration)")
@@ -419,9 +419,7 @@ def main(argv=None) -> int:
         "solver_replay": replay,
         "call_costs": costs,
     }
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2, default=_jsonable) + "\n")
+    write_json(args.json, out, default=_jsonable)
     return 0
 
 

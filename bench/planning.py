@@ -22,16 +22,15 @@ Reports
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numba
 import numpy as np
 
 from bench.machine import machine_info
+from bench.output import json_out, write_json
 from host import iifds_scalar as kernel
 from host.astar import plan_astar
 from host.path_metrics import heading_of, summarize
@@ -184,7 +183,7 @@ def _pool_run_costs() -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.planning", description=__doc__.splitlines()[0])
-    ap.add_argument("--json", type=Path, metavar="OUT")
+    ap.add_argument("--json", type=json_out, metavar="OUT")
     ap.add_argument("--repeats", type=int, default=21, help="IIFDS repeats per destination (median)")
     ap.add_argument("--astar-repeats", type=int, default=3, help="A* repeats per destination (median)")
     ap.add_argument("--resolution", type=float, default=0.1, help="A* grid resolution, m")
@@ -204,9 +203,8 @@ def main(argv: list[str] | None = None) -> int:
     doc = {"scenario": str(scn.path), "machine": machine_info(),
            "repeats": {"iifds": args.repeats, "astar": args.astar_repeats},
            "destinations": rows, "moving_obstacles": moving, "per_step": per_step, "pool_run": pool}
+    write_json(args.json, doc)
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=1))
         print(f"wrote {args.json}")
     return 0
 

@@ -20,16 +20,15 @@ byte stuffing the frame it overlaps is then lost; both are counted and reported.
 from __future__ import annotations
 
 import argparse
-import json
 import random
 import statistics
 import sys
 import time
 from array import array
 from collections.abc import Callable, Iterator, Sequence
-from pathlib import Path
 
 from bench.machine import machine_info
+from bench.output import json_out, write_json
 from protocol import spec
 from protocol.codec import CODECS, random_raw
 from protocol.framing import REJECT_REASONS, StreamDecoder, encode_frame
@@ -231,14 +230,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="runs per measurement (median reported)")
     parser.add_argument("--peer-frames", type=int, default=50_000, help="frames per peer comparison run")
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--json", type=Path, help="write the results here")
+    parser.add_argument("--json", type=json_out, help="write the results here")
     args = parser.parse_args(argv)
-    if args.json:
-        try:  # fail before the long run, not after it
-            args.json.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as error:
-            print(f"error: cannot create {args.json.parent}: {error.strerror or error}", file=sys.stderr)
-            return 1
 
     started = time.perf_counter()
     result = {"machine": machine_info(),
@@ -259,12 +252,7 @@ def main(argv: list[str] | None = None) -> int:
           f"auvhil {versus['auvhil_state_39B']['decoded_frames_per_s']:,.0f} frames/s, "
           f"ratio {versus['ratio_frames_per_s']:.2f}")
     print(f"wall:    {result['wall_seconds']:.1f} s")
-    if args.json:
-        try:
-            args.json.write_text(json.dumps(result, indent=2) + "\n")
-        except OSError as error:
-            print(f"error: cannot write {args.json}: {error.strerror or error}", file=sys.stderr)
-            return 1
+    write_json(args.json, result)
     if mutated["escaped_exception"] is not None:
         print(f"FAIL: exception escaped the decoder: {mutated['escaped_exception']}", file=sys.stderr)
         return 1

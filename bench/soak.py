@@ -29,7 +29,6 @@ the first minute: the later rates are compared with it (cycle wall time, RSS).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import sys
@@ -38,6 +37,8 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
+
+from bench.output import json_out, write_json
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
 SAMPLE_US = 60_000_000
@@ -227,14 +228,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default="pool")
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--out", default="runs/bench/soak", help="working directory")
-    parser.add_argument("--json", default=None, help="write the result here (default: stdout only)")
+    parser.add_argument("--json", type=json_out, default=None, help="write the result here (default: stdout only)")
     args = parser.parse_args(argv)
     result = run(args.duration, Path(args.out), args.scenario, args.seed)
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
+    print(write_json(args.json, result))
     return 0 if result["ok"] else 1
 
 

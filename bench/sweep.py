@@ -29,6 +29,7 @@ from auvhil.sweep import engine, runs
 from auvhil.sweep import spec as sp
 from auvhil.sweep.driver import plan_sweep, run_requests, warm_caches
 from bench.machine import machine_info
+from bench.output import json_out, write_json
 
 MACHINE_FIGURES = {"cycle_p99_ms", "deadline_misses"}
 NOOP_TASKS = 200
@@ -80,7 +81,7 @@ def figures_by_run(rows: list[dict]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.sweep")
     parser.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run (default 2)")
-    parser.add_argument("--json", default=None)
+    parser.add_argument("--json", type=json_out, default=None)
     args = parser.parse_args(argv)
 
     plan = sweep_plan(args.duration)
@@ -122,9 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         "load_average_1min_after": machine_info()["load_average_1min"],
     }
     print(json.dumps(result["comparison"], indent=1))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    write_json(args.json, result)
     return 0 if result["comparison"]["same_figures"] else 1
 
 

@@ -12,13 +12,12 @@ goal. Weight sets: path1..path4 of Table 5 (w2 = 50 for path4 as printed, w3 = 1
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
 import numpy as np
 
 from auvhil.host_flight import flight_of
 from bench.nmpc import fly, ours
+from bench.output import json_out, write_json
 from host.astar import plan_astar
 from host.path_planning import plan_path
 from host.planner_config import configs_from_table
@@ -64,7 +63,7 @@ def track(scn, points, w, duration_s=40.0):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.tracking_tables")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", type=json_out, default=None)
     args = ap.parse_args(argv)
     static, dynamic = load_scenario("paper-static"), load_scenario("paper-dynamic")
     paths = {"A*": (static, astar_path(static)), "IIFDS": (dynamic, iifds_path(dynamic))}
@@ -77,8 +76,7 @@ def main(argv=None) -> int:
         p = PAPER[name]
         print(f"| {name} | {w[0]:g}/{w[1]:g}/{w[2]:g} | {p[0]}/{p[1]} | {a['mean_m']:.5f}/{i['mean_m']:.5f} | "
               f"{p[2]}/{p[3]} | {a['max_m']:.4f}/{i['max_m']:.4f} |", flush=True)
-    if args.json:
-        Path(args.json).write_text(json.dumps({"rows": rows, "paper": PAPER}, indent=2) + "\n")
+    write_json(args.json, {"rows": rows, "paper": PAPER})
     return 0
 
 

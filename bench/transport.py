@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.machine import machine_info
+from bench.output import json_out, write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 STATE_FRAME = bytes(range(39))
@@ -392,7 +393,7 @@ def echo_raw_can(interface: str, channel: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.transport", description=__doc__.split("\n\n")[0])
     parser.add_argument("--round-trips", type=int, default=1000, metavar="N")
-    parser.add_argument("--json", type=Path, metavar="OUT")
+    parser.add_argument("--json", type=json_out, metavar="OUT")
     parser.add_argument("--echo-raw-pty", metavar="PATH", help=argparse.SUPPRESS)
     parser.add_argument("--echo-raw-can", nargs=2, metavar=("INTERFACE", "CHANNEL"), help=argparse.SUPPRESS)
     parser.add_argument("--inner-udp", action="store_true", help=argparse.SUPPRESS)
@@ -428,9 +429,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     results["seconds"] = time.perf_counter() - started
     _print_summary(results)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(results, indent=2) + "\n")
+    write_json(args.json, results)
     return 0
 
 
