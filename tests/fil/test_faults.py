@@ -282,3 +282,50 @@ def test_a_killed_host_restarted_in_realtime_handshakes_rearms_and_flies_on(tmp_
     assert s["reconciled"], (s["frames"]["host_to_board"]["problems"], s["frames"]["board_to_host"]["problems"])
     assert [a.split(" (")[0] for a in s["faults"]["host"][0]["actions"]] == ["host killed", "host restarted"]
     assert not [pid for pid in run.outcome.pids.values() if alive(pid)]
+
+
+RESTART_POSE = {"position_m": (4.17, -0.20, 0.30), "yaw_rad": 1.40, "body_velocity_mps": (-0.02, -0.19, -0.14)}
+"""Where the pool run's vehicle was when a restarted host took over (`auvhil run --mode realtime
+--fault host_kill:at_s=3,restart_after_s=1`, measured: 4.17, -0.24, 0.27, yaw 1.40 against the
+plan's 0.5, drifting at these body velocities), 4 cm further from the y-min wall so that the hull
+does not touch it yet: 0.18 m inside the keep-out, 0.9 rad off the plan's heading."""
+
+
+def test_a_host_starting_next_to_a_wall_facing_away_backs_off_turns_then_flies_without_touching_it(tmp_path):
+    """A (re)started host finds the vehicle where a restarted one did (RESTART_POSE; lockstep, in
+    one process, the world starting there: `auvhil sim` refuses a start inside the keep-out, a
+    host process cannot): expected (docs/FAULTS.md, "A host restarted away from the plan"), the
+    host backs off into the free box holding the yaw, turns there, then flies the plan: the
+    hull never touches a wall (on main it hit y-min, 5 cm deep, turning at once), the yaw leaves
+    1.40 only once the centre is out of the keep-out, and the vehicle is on its way to the goal."""
+    import dataclasses
+
+    from auvhil.host_flight import build_flight, fly
+    from auvhil.inprocess import InProcessEmulator
+    from auvhil.logs import HOST_LOG, read_run_logs
+    from emulator.world import load_world
+    from host.board import TimeMode
+    from host.link_board import LinkBoard
+    from host.mission import load_mission
+    from vehicle.clearance import hull_clearances
+    from vehicle.jsonl import JsonlWriter
+
+    x0 = np.zeros(12)
+    x0[0:3], x0[5], x0[6:9] = RESTART_POSE["position_m"], RESTART_POSE["yaw_rad"], RESTART_POSE["body_velocity_mps"]
+    world = dataclasses.replace(load_world("pool"), start_state=x0)
+    mission = load_mission("pool")
+    emu = InProcessEmulator(world, tmp_path)
+    with JsonlWriter(tmp_path / HOST_LOG) as writer:
+        end = fly(mission, build_flight(mission), lambda: LinkBoard(emu.host_link, TimeMode.LOCKSTEP), writer.write,
+                  mode=TimeMode.LOCKSTEP, link="memory:serial", duration_s=5.0, provenance={})
+    emu.finish()
+    assert end.error is None and end.stop_reason == "duration", end.message
+    ticks = read_run_logs(tmp_path)[0].rows
+    eta = np.array([r["x"][0:6] for r in ticks])
+    walls = hull_clearances(eta, mission.controller_vehicle.hull, [], world.tank).walls_m
+    assert walls[0].min() > 0.01 and walls.min() > 0.0, (walls.min(), ticks[int(walls.min(axis=1).argmin())]["sim_time_us"])
+    inflation = mission.controller_vehicle.hull.bounding_radius_m + mission.mission.safety_margin_m
+    inside = np.max(np.maximum(np.asarray(world.tank.min_m) + inflation - eta[:, 0:3], 0.0), axis=1) > 0.03
+    turned = np.abs(eta[:, 5] - RESTART_POSE["yaw_rad"]) > 0.1
+    assert turned.any() and not (inside & turned).any()   # no turn inside the keep-out
+    assert eta[-1, 0] > RESTART_POSE["position_m"][0] + 0.3 and abs(eta[-1, 5] - 0.49) < 0.1   # flying the plan
