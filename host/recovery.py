@@ -20,8 +20,9 @@ The recovery, in order (each a reference window the NMPC tracks as any other):
 3. the plan: once the vehicle's yaw is within `yaw_tolerance_rad` of the heading, the planner
    starts from the point reached (the unchanged IIFDS of host/reference.py).
 
-A start in the free box facing the plan's heading (within `yaw_threshold_rad`) needs none of it
-and the planner starts at once, as the paper's does: `needed` says which.
+A start with the centre in the free box needs none of it, whatever the heading (no attitude of
+the hull reaches a wall from there): the planner starts at once, as the paper's does; `needed`
+says which.
 Obstacles are left to the planner: the back-off moves at most the distance the centre is inside
 the keep-out, along wall normals only.
 """
@@ -38,7 +39,6 @@ import numpy as np
 class RecoverySettings:
     speed_mps: float = 0.2             # back-off speed: slow, the vehicle starts next to a wall
     yaw_rate_radps: float = 0.5        # turn rate of the yaw reference
-    yaw_threshold_rad: float = 0.35    # a larger heading error (20 deg) turns in place before the plan
     position_tolerance_m: float = 0.03  # the back-off point reached (within the 0.05 m safety margin)
     yaw_tolerance_rad: float = 0.1     # the heading reached
 
@@ -53,12 +53,11 @@ def safe_point(position_m, box: np.ndarray) -> np.ndarray:
     return np.clip(np.asarray(position_m, dtype=float), box[0], box[1])
 
 
-def needed(position_m, yaw_rad: float, plan_yaw_rad: float, box: np.ndarray,
-           settings: RecoverySettings = RecoverySettings()) -> bool:
-    """Whether a start from this pose needs the recovery: the centre outside the free box, or the
-    heading more than `yaw_threshold_rad` off the plan's."""
-    outside = float(np.max(np.abs(safe_point(position_m, box) - np.asarray(position_m, dtype=float))))
-    return outside > 1e-9 or abs(wrap(plan_yaw_rad - yaw_rad)) > settings.yaw_threshold_rad
+def needed(position_m, box: np.ndarray) -> bool:
+    """Whether a start from this position needs the recovery: the centre outside the free box.
+    (Inside it, no attitude of the hull reaches a wall, and the NMPC may turn and fly at once.)"""
+    p = np.asarray(position_m, dtype=float)
+    return bool(np.any(safe_point(p, box) != p))
 
 
 class Recovery:

@@ -158,7 +158,7 @@ class IifdsReference:
     def reset(self) -> None:
         self._s = _IifdsState()
         self._yaw_prev = None
-        self.recovery: recovery.Recovery | None = None   # active while the vehicle gets back to a safe start
+        self.recovering: recovery.Recovery | None = None   # active while the vehicle gets back to a safe start
 
     def replan(self, goal_m=None) -> None:
         """Replan from wherever the vehicle is at the next update, toward `goal_m` (the operator's
@@ -191,19 +191,19 @@ class IifdsReference:
         table, moving = (kernel.table_of(obstacles, self._inflation) if obstacles is not None and obstacles.count
                          else (_NO_OBSTACLES, False))
         pos_finite = bool(np.isfinite(pos).all())
-        if st.carrot is None and pos_finite and self.recovery is None:
+        if st.carrot is None and pos_finite and self.recovering is None:
             self._start_recovery(np.asarray(x, dtype=float), t_s)
-        if self.recovery is not None:
+        if self.recovering is not None:
             dt = max(0.0, t_s - st.t_last)
             st.t_last = t_s
-            window = self.recovery.window(dt, x, self.N, self.step_s)
+            window = self.recovering.window(dt, x, self.N, self.step_s)
             if window is not None:
                 positions, velocities, yaws = window
                 return ReferenceWindow(positions, velocities, yaws, self.step_s, positions[0].copy())
-            st.carrot = self.recovery.point_m.copy()   # the plan starts where the recovery ended
+            st.carrot = self.recovering.point_m.copy()   # the plan starts where the recovery ended
             if self.start_m is None:
                 self.start_m = st.carrot.copy()
-            self.recovery = None
+            self.recovering = None
         if st.carrot is None or not np.isfinite(st.carrot).all():
             st.carrot = pos.copy() if pos_finite else (self.start_m if self.start_m is not None
                                                        else np.zeros(3)).copy()
@@ -228,15 +228,16 @@ class IifdsReference:
         return ReferenceWindow(nodes, vels, self._yaw(vels), self.step_s, nodes[0].copy())
 
     def _start_recovery(self, x: np.ndarray, t_s: float) -> None:
-        """A start from a pose the plan would fly badly from (inside the keep-out, or facing away
-        from the plan's heading): the recovery first (host/recovery.py), the plan from its end."""
+        """A start with the centre inside the keep-out's walls (a host restarted after the vehicle
+        drifted): the recovery first (host/recovery.py), the plan from where it ends."""
+        if not recovery.needed(x[0:3], self._box):
+            return
         point = recovery.safe_point(x[0:3], self._box)
         start = point if self.start_m is None else self.start_m
         mode = "goal" if self.yaw_mode == "tangent" else self.yaw_mode   # the flow leaves towards the goal
         plan_yaw = _yaw_of(mode, start, self.goal_m, None)
-        if recovery.needed(x[0:3], float(x[5]), plan_yaw, self._box):
-            self.recovery = recovery.Recovery(x[0:3], float(x[5]), plan_yaw, self._box)
-            self._s.t_last = t_s
+        self.recovering = recovery.Recovery(x[0:3], float(x[5]), plan_yaw, self._box)
+        self._s.t_last = t_s
 
     def _yaw(self, vels) -> np.ndarray:
         if self.yaw_mode == "tangent":
