@@ -37,8 +37,8 @@ import numpy as np
 
 @dataclass(frozen=True)
 class RecoverySettings:
-    speed_mps: float = 0.2             # back-off speed: slow, the vehicle starts next to a wall
-    yaw_rate_radps: float = 0.5        # turn rate of the yaw reference
+    speed_mps: float = 0.3             # back-off speed: gentle, the vehicle starts next to a wall
+    yaw_rate_radps: float = 1.0        # turn rate of the yaw reference (the old host turned at 4 rad/s, saturated)
     position_tolerance_m: float = 0.03  # the back-off point reached (within the 0.05 m safety margin)
     yaw_tolerance_rad: float = 0.1     # the heading reached
 
