@@ -36,6 +36,7 @@ import numpy as np
 from host import iifds_scalar as kernel
 from host import recovery
 from host.planner_config import Keepout, PlannerConfig, keepout_for, planner_config_for
+from protocol import spec
 from vehicle.obstacles import ObstacleSnapshot
 
 
@@ -124,6 +125,11 @@ class PathReference:
 
 _NO_OBSTACLES = np.zeros((0, kernel.NCOL))
 
+RESUME_GAP_S = spec.LIMIT["CMD_TIMEOUT_MS"] * 1e-3
+"""No update for longer than this: the host stopped flying (a failsafe, a board reset) and the
+board, without commands for CMD_TIMEOUT_MS, let the vehicle coast: the next update is a start
+again (the recovery, if the vehicle drifted into the keep-out)."""
+
 
 @dataclass
 class _IifdsState:
@@ -191,7 +197,9 @@ class IifdsReference:
         table, moving = (kernel.table_of(obstacles, self._inflation) if obstacles is not None and obstacles.count
                          else (_NO_OBSTACLES, False))
         pos_finite = bool(np.isfinite(pos).all())
-        if st.carrot is None and pos_finite and self.recovering is None:
+        resumed = st.t_last is not None and t_s - st.t_last > RESUME_GAP_S
+        if pos_finite and (resumed or (st.carrot is None and self.recovering is None)):
+            self.recovering = None
             self._start_recovery(np.asarray(x, dtype=float), t_s)
         if self.recovering is not None:
             dt = max(0.0, t_s - st.t_last)
@@ -228,8 +236,9 @@ class IifdsReference:
         return ReferenceWindow(nodes, vels, self._yaw(vels), self.step_s, nodes[0].copy())
 
     def _start_recovery(self, x: np.ndarray, t_s: float) -> None:
-        """A start with the centre inside the keep-out's walls (a host restarted after the vehicle
-        drifted): the recovery first (host/recovery.py), the plan from where it ends."""
+        """A start, or flying resumed after a gap, with the centre inside the keep-out's walls (a
+        host restarted, or re-armed, after the vehicle drifted): the recovery first
+        (host/recovery.py), the plan from where it ends."""
         if not recovery.needed(x[0:3], self._box):
             return
         point = recovery.safe_point(x[0:3], self._box)
