@@ -1,6 +1,6 @@
 """Getting back onto a safe plan when the planner starts from a pose it did not choose: a host
-(re)started mid-mission (the vehicle drifted while no host flew it), or a replan from wherever
-the vehicle is. The paper's planner (section 3.1) assumes a start in free space facing the goal;
+(re)started mid-mission (the vehicle drifted while no host flew it), flying resumed after a
+failsafe (the board let the vehicle coast), or a replan from wherever the vehicle is. The paper's planner (section 3.1) assumes a start in free space facing the goal;
 from a centre inside the keep-out (closer to a wall than the hull's bounding radius plus the
 safety margin) or with a heading far from the one the plan flies, handing the NMPC the IIFDS
 window at once makes it turn and translate together at full thrust, and a turning hull sweeps
@@ -20,9 +20,9 @@ The recovery, in order (each a reference window the NMPC tracks as any other):
 3. the plan: once the vehicle's yaw is within `yaw_tolerance_rad` of the heading, the planner
    starts from the point reached (the unchanged IIFDS of host/reference.py).
 
-A start with the centre in the free box needs none of it, whatever the heading (no attitude of
-the hull reaches a wall from there): the planner starts at once, as the paper's does; `needed`
-says which.
+A start with the centre in the free box (or within `position_tolerance_m` of it) needs none of
+it, whatever the heading (no attitude of the hull reaches a wall from there): the planner starts
+at once, as the paper's does; `needed` says which.
 Obstacles are left to the planner: the back-off moves at most the distance the centre is inside
 the keep-out, along wall normals only.
 """
@@ -53,11 +53,13 @@ def safe_point(position_m, box: np.ndarray) -> np.ndarray:
     return np.clip(np.asarray(position_m, dtype=float), box[0], box[1])
 
 
-def needed(position_m, box: np.ndarray) -> bool:
-    """Whether a start from this position needs the recovery: the centre outside the free box.
-    (Inside it, no attitude of the hull reaches a wall, and the NMPC may turn and fly at once.)"""
+def needed(position_m, box: np.ndarray, settings: RecoverySettings = RecoverySettings()) -> bool:
+    """Whether a start from this position needs the recovery: the centre outside the free box by
+    more than `position_tolerance_m`. (Inside it, no attitude of the hull reaches a wall; within
+    the tolerance, less than the safety margin, none does either, and a vehicle flying the plan
+    along a wall is that close to the box's edge: the NMPC may turn and fly at once.)"""
     p = np.asarray(position_m, dtype=float)
-    return bool(np.any(safe_point(p, box) != p))
+    return float(np.max(np.abs(safe_point(p, box) - p))) > settings.position_tolerance_m
 
 
 class Recovery:

@@ -329,3 +329,27 @@ def test_a_host_starting_next_to_a_wall_facing_away_backs_off_turns_then_flies_w
     turned = np.abs(eta[:, 5] - RESTART_POSE["yaw_rad"]) > 0.1
     assert turned.any() and not (inside & turned).any()   # no turn inside the keep-out
     assert eta[-1, 0] > RESTART_POSE["position_m"][0] + 0.3 and abs(eta[-1, 5] - 0.49) < 0.1   # flying the plan
+
+
+def test_flying_resumed_after_a_long_dropout_backs_out_of_the_keepout_before_it_turns(tmp_path):
+    """The positioning system blind for 2.6 s from 3 s (lockstep): the board fails safe
+    (STATE_INVALID at 3.3 s), the vehicle coasts, yaws to 1.4 rad and surfaces next to the y-min
+    wall (both touched before the host can act); once STATE_VALID returns the host re-arms and
+    its planner, seeing the centre inside the keep-out after the gap, recovers first (docs/FAULTS.md,
+    "A host restarted away from the plan"): the hull goes no more than 5 mm deeper into the wall
+    than it was at the re-arm (before: 16 -> 140 mm, turning at once), is clear of every wall
+    within 1 s, and flies on along the plan (10 s flown)."""
+    from vehicle.clearance import hull_clearances
+    from vehicle.scenario import load_scenario
+
+    run = sim(tmp_path, "positioning_dropout:at_s=3,duration_s=2.6", duration_s=10.0)
+    scn = load_scenario("pool")
+    ticks = ticks_of(run)
+    failsafe = next(k for k, r in enumerate(ticks) if r["mode"] == "FAILSAFE")
+    rearmed = next(k for k in range(failsafe, len(ticks)) if ticks[k]["mode"] == "ARMED")
+    eta = np.array([r["x"][0:6] for r in ticks[rearmed:]])
+    walls = hull_clearances(eta, scn.plant_vehicle.hull, [], scn.tank).walls_m
+    assert walls[0].min() < 0                                    # the drift touched: a case for the recovery
+    assert walls.min(axis=0)[2] >= walls[0, 2] - 0.005, (walls[0, 2], walls.min(axis=0)[2])   # y-min
+    assert walls[100:].min() > 0                                 # clear of every wall a second on
+    assert eta[-1, 0] > eta[0, 0] + 0.5 and abs(eta[-1, 5] - 0.245) < 0.1   # the plan's heading, towards the goal

@@ -57,3 +57,21 @@ def test_from_inside_the_keepout_it_backs_off_holding_the_yaw_turns_in_the_box_t
     plan_yaw = np.arctan2(*(mission.goal_m - end)[1::-1])
     assert abs(recovery.wrap(windows[-1].yaw_rad[0] - plan_yaw)) < 1e-9
     assert abs(recovery.wrap(states[-1, 5] - plan_yaw)) < 1e-9 and states[-1, 0] > end[0] + 0.2   # flying the plan
+
+
+def test_flying_resumed_after_a_gap_recovers_only_from_inside_the_keepout():
+    """No update for longer than CMD_TIMEOUT (the host stopped flying: a failsafe) is a start
+    again; a shorter one (skipped cycles) is not, nor is a gap ending in the free box."""
+    from host.reference import RESUME_GAP_S
+
+    mission = load_mission("pool")
+    inside, drifted = np.zeros(12), np.zeros(12)
+    inside[0:3], drifted[0:3], drifted[5] = (0.0, 0.0, 0.5), (0.3, -0.2, 0.3), 1.4
+    for gap_s, x, recovers in [(RESUME_GAP_S * 0.8, drifted, False), (2.0, inside, False), (2.0, drifted, True)]:
+        reference = mission_reference(mission, 5, 0.1)
+        fly_ideally(reference, inside, 10)
+        window = reference.update(9 * PERIOD_S + gap_s, x, None)
+        assert (reference.recovering is not None) == recovers, gap_s
+        if recovers:   # the back-off's first node is where the vehicle is, at its yaw
+            np.testing.assert_allclose(window.positions_m[0], x[0:3])
+            assert np.all(window.yaw_rad == 1.4)
