@@ -1,11 +1,11 @@
 """Getting back onto a safe plan when the planner starts from a pose it did not choose: a host
 (re)started mid-mission (the vehicle drifted while no host flew it), flying resumed after a
-failsafe (the board let the vehicle coast), or a replan from wherever the vehicle is. The paper's planner (section 3.1) assumes a start in free space facing the goal;
-from a centre inside the keep-out (closer to a wall than the hull's bounding radius plus the
-safety margin) or with a heading far from the one the plan flies, handing the NMPC the IIFDS
-window at once makes it turn and translate together at full thrust, and a turning hull sweeps
-its corners out to its bounding radius: near a wall they hit it (docs/FAULTS.md, "A host
-restarted away from the plan").
+failsafe (the board let the vehicle coast), or a replan from wherever the vehicle is. The
+paper's planner (section 3.1) assumes a start in free space. From a centre inside the keep-out
+(closer to a wall than the hull's bounding radius plus the safety margin), typically with a
+heading far from the plan's, handing the NMPC the IIFDS window at once makes it turn and
+translate together at full thrust, and a turning hull sweeps its corners out to its bounding
+radius: next to a wall they hit it (docs/FAULTS.md, "A host restarted away from the plan").
 
 The recovery, in order (each a reference window the NMPC tracks as any other):
 

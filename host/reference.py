@@ -13,7 +13,9 @@ the reference k prediction steps later.
   inflated and the nodes held in the free box of the keep-out (host/planner_config.py). The speed
   tapers to zero at the goal (v = min(u_bar, sqrt(2 a d_goal))) and the carrot slows and stops
   when it leads the vehicle by more than `max_lead_m` (a lagging vehicle is waited for, not
-  abandoned).
+  abandoned). A start (the first update, a replan, the first after a gap: the host was not
+  flying) with the vehicle's centre inside the keep-out's walls first backs off and turns
+  (host/recovery.py); the carrot then starts where that ended.
 * `PathReference`: a precomputed path (A* or whole-path IIFDS) parametrised by arc length and
   flown at speed V with a trapezoidal speed profile (accelerate from the initial speed, stop
   at the end), for Table 5.

@@ -323,7 +323,8 @@ def test_a_host_starting_next_to_a_wall_facing_away_backs_off_turns_then_flies_w
     ticks = read_run_logs(tmp_path)[0].rows
     eta = np.array([r["x"][0:6] for r in ticks])
     walls = hull_clearances(eta, mission.controller_vehicle.hull, [], world.tank).walls_m
-    assert walls[0].min() > 0.01 and walls.min() > 0.0, (walls.min(), ticks[int(walls.min(axis=1).argmin())]["sim_time_us"])
+    worst = int(walls.min(axis=1).argmin())
+    assert walls[0].min() > 0.01 and walls.min() > 0.0, (walls.min(), ticks[worst]["sim_time_us"])
     inflation = mission.controller_vehicle.hull.bounding_radius_m + mission.mission.safety_margin_m
     inside = np.max(np.maximum(np.asarray(world.tank.min_m) + inflation - eta[:, 0:3], 0.0), axis=1) > 0.03
     turned = np.abs(eta[:, 5] - RESTART_POSE["yaw_rad"]) > 0.1
