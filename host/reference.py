@@ -13,7 +13,9 @@ the reference k prediction steps later.
   inflated and the nodes held in the free box of the keep-out (host/planner_config.py). The speed
   tapers to zero at the goal (v = min(u_bar, sqrt(2 a d_goal))) and the carrot slows and stops
   when it leads the vehicle by more than `max_lead_m` (a lagging vehicle is waited for, not
-  abandoned).
+  abandoned). A start (the first update, a replan, the first after a gap: the host was not
+  flying) with the vehicle's centre inside the keep-out's walls first backs off and turns
+  (host/recovery.py); the carrot then starts where that ended.
 * `PathReference`: a precomputed path (A* or whole-path IIFDS) parametrised by arc length and
   flown at speed V with a trapezoidal speed profile (accelerate from the initial speed, stop
   at the end), for Table 5.
@@ -34,7 +36,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from host import iifds_scalar as kernel
+from host import recovery
 from host.planner_config import Keepout, PlannerConfig, keepout_for, planner_config_for
+from protocol import spec
 from vehicle.obstacles import ObstacleSnapshot
 
 
@@ -123,6 +127,11 @@ class PathReference:
 
 _NO_OBSTACLES = np.zeros((0, kernel.NCOL))
 
+RESUME_GAP_S = spec.LIMIT["CMD_TIMEOUT_MS"] * 1e-3
+"""No update for longer than this: the host stopped flying (a failsafe, a board reset) and the
+board, without commands for CMD_TIMEOUT_MS, let the vehicle coast: the next update is a start
+again (the recovery, if the vehicle drifted into the keep-out)."""
+
 
 @dataclass
 class _IifdsState:
@@ -157,6 +166,7 @@ class IifdsReference:
     def reset(self) -> None:
         self._s = _IifdsState()
         self._yaw_prev = None
+        self.recovering: recovery.Recovery | None = None   # active while the vehicle gets back to a safe start
 
     def replan(self, goal_m=None) -> None:
         """Replan from wherever the vehicle is at the next update, toward `goal_m` (the operator's
@@ -189,6 +199,21 @@ class IifdsReference:
         table, moving = (kernel.table_of(obstacles, self._inflation) if obstacles is not None and obstacles.count
                          else (_NO_OBSTACLES, False))
         pos_finite = bool(np.isfinite(pos).all())
+        resumed = st.t_last is not None and t_s - st.t_last > RESUME_GAP_S
+        if pos_finite and (resumed or (st.carrot is None and self.recovering is None)):
+            self.recovering = None
+            self._start_recovery(np.asarray(x, dtype=float), t_s)
+        if self.recovering is not None:
+            dt = max(0.0, t_s - st.t_last)
+            st.t_last = t_s
+            window = self.recovering.window(dt, x, self.N, self.step_s)
+            if window is not None:
+                positions, velocities, yaws = window
+                return ReferenceWindow(positions, velocities, yaws, self.step_s, positions[0].copy())
+            st.carrot = self.recovering.point_m.copy()   # the plan starts where the recovery ended
+            if self.start_m is None:
+                self.start_m = st.carrot.copy()
+            self.recovering = None
         if st.carrot is None or not np.isfinite(st.carrot).all():
             st.carrot = pos.copy() if pos_finite else (self.start_m if self.start_m is not None
                                                        else np.zeros(3)).copy()
@@ -211,6 +236,19 @@ class IifdsReference:
         kernel.horizon(st.carrot, self.goal_m, table, moving, self._prm, self._decel, self._box, carrot_dt,
                        self._step, nodes, vels)
         return ReferenceWindow(nodes, vels, self._yaw(vels), self.step_s, nodes[0].copy())
+
+    def _start_recovery(self, x: np.ndarray, t_s: float) -> None:
+        """A start, or flying resumed after a gap, with the centre inside the keep-out's walls (a
+        host restarted, or re-armed, after the vehicle drifted): the recovery first
+        (host/recovery.py), the plan from where it ends."""
+        if not recovery.needed(x[0:3], self._box):
+            return
+        point = recovery.safe_point(x[0:3], self._box)
+        start = point if self.start_m is None else self.start_m
+        mode = "goal" if self.yaw_mode == "tangent" else self.yaw_mode   # the flow leaves towards the goal
+        plan_yaw = _yaw_of(mode, start, self.goal_m, None)
+        self.recovering = recovery.Recovery(x[0:3], float(x[5]), plan_yaw, self._box)
+        self._s.t_last = t_s
 
     def _yaw(self, vels) -> np.ndarray:
         if self.yaw_mode == "tangent":

@@ -282,3 +282,75 @@ def test_a_killed_host_restarted_in_realtime_handshakes_rearms_and_flies_on(tmp_
     assert s["reconciled"], (s["frames"]["host_to_board"]["problems"], s["frames"]["board_to_host"]["problems"])
     assert [a.split(" (")[0] for a in s["faults"]["host"][0]["actions"]] == ["host killed", "host restarted"]
     assert not [pid for pid in run.outcome.pids.values() if alive(pid)]
+
+
+RESTART_POSE = {"position_m": (4.17, -0.20, 0.30), "yaw_rad": 1.40, "body_velocity_mps": (-0.02, -0.19, -0.14)}
+"""Where the pool run's vehicle was when a restarted host took over (`auvhil run --mode realtime
+--fault host_kill:at_s=3,restart_after_s=1`, measured: 4.17, -0.24, 0.27, yaw 1.40 against the
+plan's 0.5, drifting at these body velocities), 4 cm further from the y-min wall so that the hull
+does not touch it yet: 0.18 m inside the keep-out, 0.9 rad off the plan's heading."""
+
+
+def test_a_host_starting_next_to_a_wall_facing_away_backs_off_turns_then_flies_without_touching_it(tmp_path):
+    """A (re)started host finds the vehicle where a restarted one did (RESTART_POSE; lockstep, in
+    one process, the world starting there: `auvhil sim` refuses a start inside the keep-out, a
+    host process cannot): expected (docs/FAULTS.md, "A host restarted away from the plan"), the
+    host backs off into the free box holding the yaw, turns there, then flies the plan: the
+    hull never touches a wall (on main it hit y-min, 5 cm deep, turning at once), the yaw leaves
+    1.40 only once the centre is out of the keep-out, and the vehicle is on its way to the goal."""
+    import dataclasses
+
+    from auvhil.host_flight import build_flight, fly
+    from auvhil.inprocess import InProcessEmulator
+    from auvhil.logs import HOST_LOG, read_run_logs
+    from emulator.world import load_world
+    from host.board import TimeMode
+    from host.link_board import LinkBoard
+    from host.mission import load_mission
+    from vehicle.clearance import hull_clearances
+    from vehicle.jsonl import JsonlWriter
+
+    x0 = np.zeros(12)
+    x0[0:3], x0[5], x0[6:9] = RESTART_POSE["position_m"], RESTART_POSE["yaw_rad"], RESTART_POSE["body_velocity_mps"]
+    world = dataclasses.replace(load_world("pool"), start_state=x0)
+    mission = load_mission("pool")
+    emu = InProcessEmulator(world, tmp_path)
+    with JsonlWriter(tmp_path / HOST_LOG) as writer:
+        end = fly(mission, build_flight(mission), lambda: LinkBoard(emu.host_link, TimeMode.LOCKSTEP), writer.write,
+                  mode=TimeMode.LOCKSTEP, link="memory:serial", duration_s=5.0, provenance={})
+    emu.finish()
+    assert end.error is None and end.stop_reason == "duration", end.message
+    ticks = read_run_logs(tmp_path)[0].rows
+    eta = np.array([r["x"][0:6] for r in ticks])
+    walls = hull_clearances(eta, mission.controller_vehicle.hull, [], world.tank).walls_m
+    worst = int(walls.min(axis=1).argmin())
+    assert walls[0].min() > 0.01 and walls.min() > 0.0, (walls.min(), ticks[worst]["sim_time_us"])
+    inflation = mission.controller_vehicle.hull.bounding_radius_m + mission.mission.safety_margin_m
+    inside = np.max(np.maximum(np.asarray(world.tank.min_m) + inflation - eta[:, 0:3], 0.0), axis=1) > 0.03
+    turned = np.abs(eta[:, 5] - RESTART_POSE["yaw_rad"]) > 0.1
+    assert turned.any() and not (inside & turned).any()   # no turn inside the keep-out
+    assert eta[-1, 0] > RESTART_POSE["position_m"][0] + 0.3 and abs(eta[-1, 5] - 0.49) < 0.1   # flying the plan
+
+
+def test_flying_resumed_after_a_long_dropout_backs_out_of_the_keepout_before_it_turns(tmp_path):
+    """The positioning system blind for 2.6 s from 3 s (lockstep): the board fails safe
+    (STATE_INVALID at 3.3 s), the vehicle coasts, yaws to 1.4 rad and surfaces next to the y-min
+    wall (both touched before the host can act); once STATE_VALID returns the host re-arms and
+    its planner, seeing the centre inside the keep-out after the gap, recovers first (docs/FAULTS.md,
+    "A host restarted away from the plan"): the hull goes no more than 5 mm deeper into the wall
+    than it was at the re-arm (before: 16 -> 140 mm, turning at once), is clear of every wall
+    within 1 s, and flies on along the plan (10 s flown)."""
+    from vehicle.clearance import hull_clearances
+    from vehicle.scenario import load_scenario
+
+    run = sim(tmp_path, "positioning_dropout:at_s=3,duration_s=2.6", duration_s=10.0)
+    scn = load_scenario("pool")
+    ticks = ticks_of(run)
+    failsafe = next(k for k, r in enumerate(ticks) if r["mode"] == "FAILSAFE")
+    rearmed = next(k for k in range(failsafe, len(ticks)) if ticks[k]["mode"] == "ARMED")
+    eta = np.array([r["x"][0:6] for r in ticks[rearmed:]])
+    walls = hull_clearances(eta, scn.plant_vehicle.hull, [], scn.tank).walls_m
+    assert walls[0].min() < 0                                    # the drift touched: a case for the recovery
+    assert walls.min(axis=0)[2] >= walls[0, 2] - 0.005, (walls[0, 2], walls.min(axis=0)[2])   # y-min
+    assert walls[100:].min() > 0                                 # clear of every wall a second on
+    assert eta[-1, 0] > eta[0, 0] + 0.5 and abs(eta[-1, 5] - 0.245) < 0.1   # the plan's heading, towards the goal
