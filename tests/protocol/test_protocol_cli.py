@@ -300,9 +300,11 @@ def test_fuzz_bench_with_an_unwritable_json_path_fails_before_running(capsys, tm
     from bench import protocol_fuzz
 
     (tmp_path / "afile").write_text("")
-    assert protocol_fuzz.main(["--json", str(tmp_path / "afile" / "out.json")]) == 1
+    with pytest.raises(SystemExit) as exit_:   # a usage error (bench/output.py), before any measuring
+        protocol_fuzz.main(["--json", str(tmp_path / "afile" / "out.json")])
     err = capsys.readouterr().err
-    assert err.startswith(f"error: cannot create {tmp_path / 'afile'}: ") and "Traceback" not in err
+    assert exit_.value.code == 2 and "Traceback" not in err
+    assert f"argument --json: {tmp_path / 'afile'}: cannot use as an output directory" in err
 
 
 class _LineCounter:
