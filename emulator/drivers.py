@@ -247,6 +247,24 @@ class _WallClockDriver(_Driver):
         ticks is stamped when it was read."""
         return 0 if self._t0_ns is None else max((self._clock_ns() - self._t0_ns) // 1000, self.core.now_us)
 
+    def _await_start(self, poll: Callable[[], Any], waiting_for: str) -> tuple[Any, Outcome | None]:
+        """Before the start: `poll()` (one wait on the link) until it gives something true, which
+        starts the wall clock (`_t0_ns`) and is returned; else the outcome that ends the run:
+        stopped, the host gone before it spoke, or the start-up grace over ("host: `waiting_for`")."""
+        started_ns = self._clock_ns()
+        while True:
+            if self._stopped():
+                return None, self.outcome
+            got = poll()
+            if got:
+                self._t0_ns = self._clock_ns()
+                return got, None
+            if self.core.settled:  # the link reported the host gone before it spoke
+                return None, self.core.outcome()
+            if (self._clock_ns() - started_ns) * 1e-9 >= self.start_grace_s:
+                return None, Outcome(False, "host_never_connected", f"host: {waiting_for} within the start-up "
+                                     f"grace of {self.start_grace_s:g} s", "host")
+
 
 class RealtimeDriver(_WallClockDriver):
     """Realtime: wall-clock 100 Hz ticks; the firmware also ticks whenever host bytes arrive (the
@@ -263,21 +281,11 @@ class RealtimeDriver(_WallClockDriver):
 
     def run(self) -> Outcome:
         core = self.core
-        started_ns = self._clock_ns()
-        while not core.started:
-            if self._stopped():
-                return self.outcome
-            units = self._receive(POLL_S)
-            if units:
-                t0 = self._t0_ns = self._clock_ns()
-                core.host_input(units, 0)
-                break
-            if core.settled:  # the link reported the host gone before it spoke
-                return core.outcome()
-            if (self._clock_ns() - started_ns) * 1e-9 >= self.start_grace_s:
-                return Outcome(False, "host_never_connected",
-                               f"host: sent nothing within the start-up grace of {self.start_grace_s:g} s", "host")
-        last_input_ns = t0
+        units, ended = self._await_start(lambda: self._receive(POLL_S), "sent nothing")
+        if ended is not None:
+            return ended
+        core.host_input(units, 0)
+        last_input_ns = t0 = self._t0_ns
         while True:
             if self._stopped():
                 return self.outcome
@@ -367,18 +375,10 @@ class BoardRealtimeDriver(_WallClockDriver):
 
     def _run(self) -> Outcome:
         core = self.core
-        started_ns = self._clock_ns()
-        while not core.started:
-            if self._stopped():
-                return self.outcome
-            self._poll(POLL_S)
-            if core.await_board():
-                self._t0_ns = self._clock_ns()
-                break
-            if (self._clock_ns() - started_ns) * 1e-9 >= self.start_grace_s:
-                return Outcome(False, "host_never_connected",
-                               f"host: no handshake with the board within the start-up grace of "
-                               f"{self.start_grace_s:g} s", "host")
+        _, ended = self._await_start(lambda: self._poll(POLL_S) or core.await_board(),
+                                     "no handshake with the board")
+        if ended is not None:
+            return ended
         while True:
             if self._stopped():
                 return self.outcome
