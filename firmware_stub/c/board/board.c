@@ -346,8 +346,9 @@ void board_step(board_t *b)
      * changed the pins, and the counters after a cycle's when the plant asked. Not after every
      * tick that read host bytes: under QEMU a frame's bytes come one by one, each waking the
      * loop, and every byte the image writes is a system call of QEMU's */
-    uint32_t boundary = b->fw.next_cycle_us, finished = frames_finished(&b->fw);
+    uint32_t boundary = b->fw.next_cycle_us;
     if (input || !b->fw.booted || diff_u32(now, boundary) >= 0) {
+        uint32_t finished = frames_finished(&b->fw);
         run_tick(b, now);
         bool cycled = b->fw.next_cycle_us != boundary;
         if (cycled || frames_finished(&b->fw) != finished || b->fw.mode != b->last_output_mode ||
