@@ -27,7 +27,6 @@ from collections.abc import Callable
 from typing import Any
 
 from emulator.core import BoardEmulator, Outcome
-from emulator.board_process import BoardGoneError
 from emulator.external_board import BoardError, BoardNotices
 from protocol.port import LinkKind
 from transport import (ByteLink, FrameLink, LinkError, LinkNotSelectableError, LinkPeerGoneError, LinkTimeoutError,
@@ -241,6 +240,7 @@ class _WallClockDriver(_Driver):
         self._clock_ns = clock_ns
         self.host_return_s = host_return_s
         self._t0_ns: int | None = None
+        self._lost_ns: int | None = None   # when the wait for a new host began
 
     def sim_time_us(self) -> int:
         """Wall-clock time since the start, not the core's last advance: a unit read between two
@@ -265,6 +265,34 @@ class _WallClockDriver(_Driver):
                 return None, Outcome(False, "host_never_connected", f"host: {waiting_for} within the start-up "
                                      f"grace of {self.start_grace_s:g} s", "host")
 
+    def _host_came_back(self) -> bool:
+        """With host_return_s: while the host is lost, whether a new one has come (`_new_host`;
+        then the core is told); past host_return_s the loss is final and the run ends as without."""
+        core = self.core
+        if (not self.host_return_s or not core.host_is_lost or not self._return_possible()
+                or core.outcome().ok):   # a host that disarmed and left ended the run: nobody comes back
+            self._lost_ns = None
+            return False
+        now = self._clock_ns()
+        if self._lost_ns is None:
+            self._lost_ns = now
+        if (now - self._lost_ns) * 1e-9 >= self.host_return_s:
+            self.host_return_s = 0.0   # waited long enough: this loss is final
+            self._lost_ns = None
+            return False
+        if not self._new_host():
+            return False
+        self._lost_ns = None
+        core.host_returned()
+        return True
+
+    def _return_possible(self) -> bool:
+        """Whether this link can tell a new host (after a restart) at all."""
+        return True
+
+    def _new_host(self) -> bool:
+        raise NotImplementedError
+
 
 class RealtimeDriver(_WallClockDriver):
     """Realtime: wall-clock 100 Hz ticks; the firmware also ticks whenever host bytes arrive (the
@@ -277,7 +305,6 @@ class RealtimeDriver(_WallClockDriver):
         super().__init__(*args, **kwargs)
         self.positioning = positioning
         self._also = () if positioning is None else (positioning,)
-        self._gone_ns: int | None = None
 
     def run(self) -> Outcome:
         core = self.core
@@ -296,7 +323,7 @@ class RealtimeDriver(_WallClockDriver):
             if self._host_came_back():
                 last_input_ns = self._clock_ns()
                 continue
-            if core.settled and self._gone_ns is None:
+            if core.settled and self._lost_ns is None:
                 return core.outcome()
             if (self._clock_ns() - last_input_ns) * 1e-9 >= self.grace_s:
                 core.host_lost("host_silent", f"silent for {self.grace_s:g} s")
@@ -314,29 +341,15 @@ class RealtimeDriver(_WallClockDriver):
                 core.advance((arrived_ns - t0) // 1000)
                 core.host_input(units, core.now_us)
 
-    def _host_came_back(self) -> bool:
-        """With host_return_s: while the host is gone, whether a new one has spoken on the link
-        (then the core is told); past host_return_s the wait ends and the run ends as without."""
-        core = self.core
-        if (not self.host_return_s or not core.host_is_lost or not hasattr(self.end.link, "wait_for_peer")
-                or core.outcome().ok):   # a host that disarmed and left ended the run: nobody comes back
-            self._gone_ns = None
-            return False
-        now = self._clock_ns()
-        if self._gone_ns is None:
-            self._gone_ns = now
-        if (now - self._gone_ns) * 1e-9 >= self.host_return_s:
-            self.host_return_s = 0.0   # waited long enough: this loss is final
-            self._gone_ns = None
-            return False
+    def _return_possible(self) -> bool:
+        return hasattr(self.end.link, "wait_for_peer")
+
+    def _new_host(self) -> bool:
+        """A new host has spoken on the link."""
         try:
-            back = self.end.link.wait_for_peer(0.0)
+            return self.end.link.wait_for_peer(0.0)
         except LinkError:
-            back = False
-        if back:
-            self._gone_ns = None
-            core.host_returned()
-        return back
+            return False
 
     def _positioning_io(self, t0: int) -> None:
         """What the positioning system sent reaches the board now; what the board wrote leaves."""
@@ -363,7 +376,6 @@ class BoardRealtimeDriver(_WallClockDriver):
         super().__init__(*args, **kwargs)
         if not self.core.external:
             raise ValueError("BoardRealtimeDriver drives an external board's core")
-        self._lost_ns: int | None = None
         self._lost_heard_us = 0
 
     def run(self) -> Outcome:
@@ -375,7 +387,7 @@ class BoardRealtimeDriver(_WallClockDriver):
 
     def _run(self) -> Outcome:
         core = self.core
-        _, ended = self._await_start(lambda: self._poll(POLL_S) or core.await_board(),
+        _, ended = self._await_start(lambda: self.end.poll(POLL_S) or core.await_board(),
                                      "no handshake with the board")
         if ended is not None:
             return ended
@@ -384,7 +396,7 @@ class BoardRealtimeDriver(_WallClockDriver):
                 return self.outcome
             now_us = self.sim_time_us()
             core.advance(now_us)
-            if self._host_came_back(now_us):
+            if self._host_came_back():
                 continue
             if core.settled and self._lost_ns is None:
                 return core.outcome()
@@ -392,30 +404,8 @@ class BoardRealtimeDriver(_WallClockDriver):
                 core.host_lost("host_silent", f"silent for {self.grace_s:g} s (the board read none of its bytes)")
                 self._lost_heard_us = core.host_heard_us   # a new host is one the board reads after this
             wait_ns = core.next_event_us() * 1000 - (self._clock_ns() - self._t0_ns)
-            self._poll(min(max(wait_ns * 1e-9, 0.0), POLL_S))
+            self.end.poll(min(max(wait_ns * 1e-9, 0.0), POLL_S))
 
-    def _poll(self, timeout_s: float) -> None:
-        try:
-            self.end.link.poll(timeout_s)
-        except BoardGoneError as err:
-            raise BoardError(f"gone: {err}") from None
-
-    def _host_came_back(self, now_us: int) -> bool:
-        """With host_return_s: while the host is lost, whether the board has read a new host's
-        bytes (then the core is told); past host_return_s the loss is final."""
-        core = self.core
-        if not self.host_return_s or not core.host_is_lost or core.outcome().ok:
-            self._lost_ns = None
-            return False
-        now = self._clock_ns()
-        if self._lost_ns is None:
-            self._lost_ns = now
-        if (now - self._lost_ns) * 1e-9 >= self.host_return_s:
-            self.host_return_s = 0.0
-            self._lost_ns = None
-            return False
-        if core.host_heard_us == self._lost_heard_us:
-            return False
-        self._lost_ns = None
-        core.host_returned()
-        return True
+    def _new_host(self) -> bool:
+        """The board has read bytes of a host since the old one was lost."""
+        return self.core.host_heard_us != self._lost_heard_us

@@ -58,6 +58,7 @@ COMMAND_ID = spec.BY_NAME["THRUSTER_CMD"].id
 HANDSHAKES = (Handshake.NONE, Handshake.OK, Handshake.INCOMPATIBLE)
 """OUTPUT's handshake byte: 0 none, 1 ok, 2 incompatible."""
 FIRMWARE_COUNTERS = plant_link.COUNTER_NAMES[:15]
+RESTARTED = "restarted (a second PLANT_HELLO): its state and counters are gone"
 LINK_COUNTERS = tuple(f.name for f in dataclasses.fields(LinkCounters))
 BOARD_COUNTERS = ("plant_rejects", "host_rx_overruns", "tick_cycles_last", "tick_cycles_max", "stack_used")
 
@@ -137,7 +138,7 @@ class ExternalBoard:
         self._commands: list[Any] = []  # THRUSTER_CMD notices delivered, not yet read by a tick
         if realtime:
             self._pending: Any = None       # an OUTPUT whose COUNTERS may still come (a cycle's)
-            self._read: list[tuple[Any, int]] = []   # commands read since the last cycle, with when
+            self._newest_read: tuple[Any, int] = (None, 0)   # the newest command read since the last cycle, when
             self._next_cycle_us: int | None = None  # the board's next boundary, as its firmware keeps it
             self._cycles = 0
             self._heard_s: float | None = None   # silent until the host speaks: the core's start grace
@@ -170,7 +171,7 @@ class ExternalBoard:
             output = link.take("OUTPUT", self.reply_s)
             counters = link.take("COUNTERS", self.reply_s)
         if link.take_all("PLANT_HELLO"):
-            raise BoardError("restarted (a second PLANT_HELLO): its state and counters are gone")
+            raise BoardError(RESTARTED)
         self._check_nothing_lost()
         if output.board_time_us != now_us:
             raise BoardError(f"refused the TICK at board time {now_us} us (it answered {output.board_time_us} us)")
@@ -209,7 +210,7 @@ class ExternalBoard:
                 if message.msg_id == COMMAND_ID:
                     self._commands.append(message)
             elif name == "PLANT_HELLO":
-                raise BoardError("restarted (a second PLANT_HELLO): its state and counters are gone")
+                raise BoardError(RESTARTED)
 
     def _check_nothing_lost(self) -> None:
         """A board frame lost on the plant link (a real serial line's error) leaves a tick's
@@ -224,13 +225,15 @@ class ExternalBoard:
         """A realtime tick: the commands its OUTPUT shows read, and for a cycle its counters, the
         command in effect and its place on the board's grid."""
         b = output.board_time_us
-        self._read += [(c, b) for c in self._take_read(output.rx_consumed)]
+        read = self._take_read(output.rx_consumed)
+        if read:
+            self._newest_read = (read[-1], b)
         if counters is None:
             return BoardTick(b, output.rx_consumed, False)
         applied_before = self.counters.cmds_applied
         self._apply_counters(counters)
-        self._command_in_effect(applied_before, *(self._read[-1] if self._read else (None, 0)))
-        self._read = []
+        self._command_in_effect(applied_before, *self._newest_read)
+        self._newest_read = (None, 0)
         if self._next_cycle_us is None:   # the first cycle: the grid's origin
             self._next_cycle_us = (b + CYCLE_US) & U32
             return BoardTick(b, output.rx_consumed, True)
@@ -335,17 +338,19 @@ class BoardNotices:
         self.link = link
         self.name = f"plant link of the board on {link.host_path}"
 
+    def poll(self, timeout_s: float) -> None:
+        """Wait up to `timeout_s` for the board's reports (a board gone is its error)."""
+        with _as_board_errors():
+            self.link.poll(timeout_s)
+
     def receive(self, timeout_s: float) -> list[Any]:
         link = self.link
-        try:
+        notices = link.take_all("RX_FRAME")
+        if not notices:
+            self.poll(timeout_s)
             notices = link.take_all("RX_FRAME")
-            if not notices:
-                link.poll(timeout_s)
-                notices = link.take_all("RX_FRAME")
-        except BoardGoneError as err:
-            raise BoardError(f"gone: {err}") from None
         if link.take_all("PLANT_HELLO"):
-            raise BoardError("restarted (a second PLANT_HELLO): its state and counters are gone")
+            raise BoardError(RESTARTED)
         return notices
 
     def receive_by(self, timeout_s: float, also: tuple[Any, ...] = ()) -> list[Any]:
