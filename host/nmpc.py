@@ -42,12 +42,12 @@ realtime runner's switch, off by default) adds the time budget cfg.time_budget_s
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from host.angles import wrap_pi
 from host.control_output import ControllerOutput
 from host.controller_config import ControllerConfig
 from host.current_observer import CurrentObserver
@@ -76,10 +76,6 @@ class NmpcOutput(ControllerOutput):
         return self.status in FAILURE_STATUSES
 
 
-def _wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def reference_states(window, x: np.ndarray, pr: HorizonProblem, velocity_reference: bool, out: np.ndarray) -> str:
     """Fill out (N, 12) with the state reference of x_1..x_N from a reference window (host/
     reference.py); '' or why the window is unusable. x: the state the cycle starts from (its
@@ -100,7 +96,7 @@ def reference_states(window, x: np.ndarray, pr: HorizonProblem, velocity_referen
         return "reference not finite"
     out[:] = 0.0
     out[:, 0:3] = pos[1:]
-    out[:, 5] = x[5] + _wrap(yaw[1:] - x[5])
+    out[:, 5] = x[5] + wrap_pi(yaw[1:] - x[5])
     if velocity_reference:
         c, s = np.cos(out[:, 5]), np.sin(out[:, 5])
         vn, ve = vel[1:, 0], vel[1:, 1]

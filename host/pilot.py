@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import numpy as np
 
+from host.angles import wrap_pi
 from host.operator import ManualInput
 from host.pilot_config import PilotConfig
 from host.planner_config import Keepout
@@ -121,8 +122,8 @@ class PilotReference:
         if not (too_far or blocked):
             self.carrot = proposed
         yaw_next = self.yaw + r * dt
-        lead = (yaw_next - x[5] + math.pi) % (2 * math.pi) - math.pi
-        if abs(lead) <= MAX_YAW_LEAD_RAD or abs(lead) < abs((self.yaw - x[5] + math.pi) % (2 * math.pi) - math.pi):
+        lead = wrap_pi(yaw_next - x[5])
+        if abs(lead) <= MAX_YAW_LEAD_RAD or abs(lead) < abs(wrap_pi(self.yaw - x[5])):
             self.yaw = yaw_next
 
     def _table(self, obstacles):

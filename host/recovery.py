@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from host.angles import wrap_pi
+
 
 @dataclass(frozen=True)
 class RecoverySettings:
@@ -41,11 +43,6 @@ class RecoverySettings:
     yaw_rate_radps: float = 1.0        # turn rate of the yaw reference (the old host turned at 4 rad/s, saturated)
     position_tolerance_m: float = 0.03  # the back-off point reached (within the 0.05 m safety margin)
     yaw_tolerance_rad: float = 0.1     # the heading reached
-
-
-def wrap(angle: float) -> float:
-    """The angle in [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def safe_point(position_m, box: np.ndarray) -> np.ndarray:
@@ -73,7 +70,7 @@ class Recovery:
         self.point_m = safe_point(position_m, box)
         self._reference_m = np.asarray(position_m, dtype=float).copy()   # the back-off's moving point
         self._yaw_rad = float(yaw_rad)                                     # the yaw reference now
-        self.target_yaw_rad = float(yaw_rad) + wrap(plan_yaw_rad - yaw_rad)   # on the vehicle's branch
+        self.target_yaw_rad = float(yaw_rad) + wrap_pi(plan_yaw_rad - yaw_rad)   # on the vehicle's branch
         self.phase = "back off"
 
     def window(self, dt_s: float, x, horizon: int, step_s: float):
@@ -103,7 +100,7 @@ class Recovery:
         remaining = self.target_yaw_rad - self._yaw_rad
         self._yaw_rad += math.copysign(min(abs(remaining), s.yaw_rate_radps * dt_s), remaining)
         remaining = self.target_yaw_rad - self._yaw_rad
-        if abs(remaining) <= 1e-9 and abs(wrap(self.target_yaw_rad - yaw)) <= s.yaw_tolerance_rad:
+        if abs(remaining) <= 1e-9 and abs(wrap_pi(self.target_yaw_rad - yaw)) <= s.yaw_tolerance_rad:
             self.phase = "done"
             return None
         yaws = self._yaw_rad + np.sign(remaining) * np.minimum(k * s.yaw_rate_radps, abs(remaining))

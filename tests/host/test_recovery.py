@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from host import recovery
+from host.angles import wrap_pi
 from host.mission import load_mission, mission_reference
 
 PERIOD_S = 0.01
@@ -50,13 +51,13 @@ def test_from_inside_the_keepout_it_backs_off_holding_the_yaw_turns_in_the_box_t
     assert np.all(np.diff(outside[:first_turn]) <= 1e-12)                 # the back-off only gets out
     speeds = np.linalg.norm(np.diff(states[:first_turn, 0:3], axis=0), axis=1) / PERIOD_S
     assert speeds.max() <= recovery.RecoverySettings().speed_mps + 1e-9
-    rates = np.abs([recovery.wrap(d) for d in np.diff(states[:, 5])]) / PERIOD_S   # the NMPC's branch (nmpc.py)
+    rates = np.abs([wrap_pi(d) for d in np.diff(states[:, 5])]) / PERIOD_S   # the NMPC's branch (nmpc.py)
     assert rates.max() <= recovery.RecoverySettings().yaw_rate_radps + 1e-9
     end = recovery.safe_point(x[0:3], box)
     np.testing.assert_allclose(reference.start_m, end)       # the plan starts where the recovery ended
     plan_yaw = np.arctan2(*(mission.goal_m - end)[1::-1])
-    assert abs(recovery.wrap(windows[-1].yaw_rad[0] - plan_yaw)) < 1e-9
-    assert abs(recovery.wrap(states[-1, 5] - plan_yaw)) < 1e-9 and states[-1, 0] > end[0] + 0.2   # flying the plan
+    assert abs(wrap_pi(windows[-1].yaw_rad[0] - plan_yaw)) < 1e-9
+    assert abs(wrap_pi(states[-1, 5] - plan_yaw)) < 1e-9 and states[-1, 0] > end[0] + 0.2   # flying the plan
 
 
 def test_flying_resumed_after_a_gap_recovers_only_from_inside_the_keepout():
