@@ -65,7 +65,7 @@ from emulator.sensors import Imu, PositioningSystem, source_rng
 from emulator.world import LineConfig, World, default_command_latency_us
 from firmware_stub import BoardConfig, Firmware, Handshake, MavlinkPositioning
 from protocol import spec
-from protocol.clock import diff_u32
+from protocol.clock import Unwrapper, diff_u32
 from protocol.mavlink import dialect
 from protocol.port import LinkKind, make_port
 from protocol.sequence import SeqEvent
@@ -230,8 +230,7 @@ class BoardEmulator:
         self._board_failure: str | None = None
         # Realtime, an external board: its clock against simulated time, and the host's traffic.
         self._board_offsets: deque[int] = deque(maxlen=BOARD_OFFSET_WINDOW)
-        self._board_time_us: int | None = None   # the latest report's board time, and unwrapped
-        self._board_unwrapped_us = 0
+        self._board_clock = Unwrapper(0)   # the latest report's board time, unwrapped
         self._board_cycle0 = 0
         self._host_rx_consumed = 0
         self.host_heard_us = 0
@@ -650,11 +649,9 @@ class BoardEmulator:
         """A tick the external board reported, seen at t: its clock's offset, the host's traffic,
         and for a cycle the record (its STATE sent once handshaken, BOARD-SCHED-1)."""
         b = tick.board_time_us
-        if self._board_time_us is not None:
-            self._board_unwrapped_us += diff_u32(b, self._board_time_us)
-        self._board_time_us = b
-        self._board_offsets.append(self._board_unwrapped_us - t_us)
-        self.hal.clock_start_us = (b - self._board_unwrapped_us + max(self._board_offsets)) & 0xFFFF_FFFF
+        unwrapped = self._board_clock.newest(b)
+        self._board_offsets.append(unwrapped - t_us)
+        self.hal.clock_start_us = (b - unwrapped + max(self._board_offsets)) & 0xFFFF_FFFF
         if tick.rx_consumed != self._host_rx_consumed:
             if self._lost is not None and self._counters_before_return is None:
                 # A new host, if it is one: the board's counters before it read its first bytes

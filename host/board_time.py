@@ -2,9 +2,9 @@
 
 Pure: every function takes the host time it needs (docs/PROTOCOL.md 5.5, HOST-TS-1).
 
-- `Unwrapper` turns successive u32 readings of one clock into a growing integer, each reading
-  taken as the one within 2^31 us of the previous (protocol/clock.py's `diff_u32`): a board that
-  started just before the wrap runs through it without a jump.
+- `Unwrapper` (protocol/clock.py, shared with the emulator) turns successive u32 readings of one
+  clock into a growing integer: a board that started just before the wrap runs through it
+  without a jump.
 - `TimeSync` keeps the last `SAMPLES` TIME_SYNC exchanges and the offset (board - host) of the
   one with the smallest round trip: the exchange least delayed by queueing on either side, whose
   midpoint assumption (equal delay both ways) is off by at most half its round trip.
@@ -19,40 +19,6 @@ from protocol.clock import diff_u32, time_sync
 
 U32 = 0xFFFF_FFFF
 SAMPLES = 8
-
-
-class Unwrapper:
-    """u32 readings -> a growing int, starting at `origin` for the first reading."""
-
-    def __init__(self, origin: int = 0) -> None:
-        self._origin = origin
-        self._last_u32: int | None = None
-        self._last = origin
-
-    @property
-    def started(self) -> bool:
-        return self._last_u32 is not None
-
-    @property
-    def last(self) -> int:
-        """The newest value (the origin before any reading)."""
-        return self._last
-
-    def newest(self, reading_u32: int) -> int:
-        """Take a reading that may be the clock's new newest value; returns its unwrapped value.
-        A reading behind the newest (a message sent earlier, delivered later) is unwrapped
-        relative to it and does not move it back."""
-        value = self.relative(reading_u32)
-        if value > self._last or self._last_u32 is None:
-            self._last, self._last_u32 = value, reading_u32 & U32
-        return value
-
-    def relative(self, reading_u32: int) -> int:
-        """The unwrapped value of a reading near the newest one, without taking it as newest
-        (an obstacle's measurement time, which lies in the past)."""
-        if self._last_u32 is None:
-            return self._origin
-        return self._last + diff_u32(reading_u32, self._last_u32)
 
 
 @dataclass(frozen=True)

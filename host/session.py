@@ -41,10 +41,10 @@ from typing import Any
 import numpy as np
 
 from host.board import BoardError, BoardRefusedError, Command, TimeMode
-from host.board_time import TimeSync, Unwrapper, board_to_host_us
+from host.board_time import TimeSync, board_to_host_us
 from host.obstacle_table import ObstacleTable
 from protocol import spec
-from protocol.clock import diff_u32
+from protocol.clock import Unwrapper, diff_u32
 from protocol.codec import codec_of, make
 from protocol.framing import Received
 from protocol.handshake import describe_peer, hello, incompatibility
