@@ -196,8 +196,6 @@ class IifdsReference:
     def update(self, t_s: float, x, obstacles: ObstacleSnapshot | None) -> ReferenceWindow:
         st = self._s
         pos = np.asarray(x, dtype=float)[0:3]
-        table, moving = (kernel.table_of(obstacles, self._inflation) if obstacles is not None and obstacles.count
-                         else (_NO_OBSTACLES, False))
         pos_finite = bool(np.isfinite(pos).all())
         resumed = st.t_last is not None and t_s - st.t_last > RESUME_GAP_S
         if pos_finite and (resumed or (st.carrot is None and self.recovering is None)):
@@ -231,6 +229,8 @@ class IifdsReference:
         # carrot advance (in place), then horizon nodes k = 0..N from the carrot, obstacles
         # extrapolated to t + k step: one call of the compiled loop (host/iifds_scalar.py
         # `horizon`, built from iifds_scalar._advance / _tapered)
+        table, moving = (kernel.table_of(obstacles, self._inflation) if obstacles is not None and obstacles.count
+                         else (_NO_OBSTACLES, False))
         nodes = np.empty((self.N + 1, 3))
         vels = np.empty((self.N + 1, 3))
         kernel.horizon(st.carrot, self.goal_m, table, moving, self._prm, self._decel, self._box, carrot_dt,
