@@ -160,13 +160,14 @@ def main(argv: list[str] | None = None) -> int:
                 "realtime": lambda: run_processes(with_line_model(args.scenario, root), "pty", "realtime", realtime_s,
                                                   root / "realtime"),
                 "c": lambda: run_processes(args.scenario, "pty", "lockstep", lockstep_s, root / "c", firmware="c")}
-        targets = ["fw-host"] if missing_tools() else ["fw-host", "fw-stm32"]
+        has_qemu = missing_tools() is None
+        targets = ["fw-host", "fw-stm32"] if has_qemu else ["fw-host"]
         subprocess.run(["make", "-s", *targets, f"PYTHON={sys.executable}"], check=True,
                        cwd=Path(__file__).resolve().parents[1])
-        if missing_tools() is None:
+        if has_qemu:
             runs["qemu"] = lambda: run_processes(args.scenario, "pty", "lockstep", qemu_s, root / "qemu",
                                                  firmware="qemu")
-        for firmware in ("python", "c", "qemu") if missing_tools() is None else ("python", "c"):
+        for firmware in ("python", "c", "qemu") if has_qemu else ("python", "c"):
             name = "pty-realtime" if firmware == "python" else f"{firmware}-realtime"
             runs[name] = lambda firmware=firmware, name=name: run_processes(args.scenario, "pty", "realtime", full,
                                                                             root / name, firmware=firmware)

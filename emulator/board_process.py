@@ -161,7 +161,7 @@ class BoardLink:
     def plant_counters(self) -> dict[str, int]:
         """The emulator's receiver of the plant link: frames from the board, rejections by reason,
         and the frames its sequence numbers show lost."""
-        return {**vars(self._plant_dec.counters), "seq_lost": self._plant_dec.seq.lost}
+        return {**vars(self._plant_dec.counters), "seq_lost": self.plant_frames_lost()}
 
     def plant_frames_lost(self) -> int:
         """Board frames the plant link's sequence numbers show lost (a real serial line's errors;
